@@ -1,0 +1,1 @@
+"""Data: PaintNet on-disk format, procedural parts, expert paths, normalisation, sampling."""

@@ -1,0 +1,1 @@
+"""Evaluation metrics: AP_DTW, PCD, paint coverage (numpy)."""

@@ -1,0 +1,1 @@
+"""The FoldPath network: PointNet++ encoder, transformer decoder, implicit path head (torch)."""

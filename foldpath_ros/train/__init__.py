@@ -1,0 +1,1 @@
+"""Training: Hungarian matching, set criterion, the training loop (torch, scipy)."""

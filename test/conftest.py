@@ -1,0 +1,19 @@
+"""Test-wide isolation: a unique ROS domain per run, localhost-only discovery, 2 torch threads."""
+import os
+import random
+
+# A unique ROS_DOMAIN_ID per test run so parallel runs never cross-talk (0..101 are valid
+# with Fast DDS' default port mapping; avoid 0, the default everyone else uses).
+if 'FOLDPATH_TEST_DOMAIN_ID' not in os.environ:
+    os.environ['FOLDPATH_TEST_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 101))
+os.environ['ROS_DOMAIN_ID'] = os.environ['FOLDPATH_TEST_DOMAIN_ID']
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+try:
+    import torch
+except ImportError:  # pragma: no cover - torch is a hard requirement, but keep conftest light
+    torch = None
+if torch is not None:
+    torch.set_num_threads(2)
