@@ -1,4 +1,5 @@
-"""The ``foldpath`` command: offline data generation, training, evaluation and planning.
+"""
+The ``foldpath`` command: offline data generation, training, evaluation and planning.
 
 Each subcommand lives beside the code it drives; a module listed in :data:`COMMAND_MODULES`
 exposes ``register(subparsers)``, which adds its parsers with ``set_defaults(func=...)``.
