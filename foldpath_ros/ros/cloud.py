@@ -1,4 +1,5 @@
-"""sensor_msgs/PointCloud2 <-> numpy, without sensor_msgs_py (not shipped as a Jazzy wheel).
+"""
+sensor_msgs/PointCloud2 <-> numpy, without sensor_msgs_py (not shipped as a Jazzy wheel).
 
 Decoding reads the ``x``, ``y`` and ``z`` fields straight out of the message buffer through
 strided numpy views, so it copes with any field offsets, ``point_step`` padding, ``row_step``
@@ -72,7 +73,8 @@ def _xyz_fields(msg):
 
 
 def decode_cloud(msg, max_points=MAX_CLOUD_POINTS):
-    """Return the finite points of a PointCloud2 as an ``(M, 3)`` float64 array (metres).
+    """
+    Return the finite points of a PointCloud2 as an ``(M, 3)`` float64 array (metres).
 
     Organized clouds are read row by row (``row_step`` may pad each row); unorganized clouds
     have ``height == 1``. Clouds above ``max_points`` points are decimated with a uniform
@@ -119,7 +121,8 @@ def decode_cloud(msg, max_points=MAX_CLOUD_POINTS):
 
 
 def encode_cloud(points, frame_id='', stamp=None, dtype=np.float32):
-    """Return an unorganized PointCloud2 (x, y, z of ``dtype``) holding ``points`` (M, 3) metres.
+    """
+    Return an unorganized PointCloud2 (x, y, z of ``dtype``) holding ``points`` (M, 3) metres.
 
     ``stamp`` is a ``builtin_interfaces/Time`` (left at zero when None). Non-finite rows are
     kept as they are, so tests can build dirty clouds.
