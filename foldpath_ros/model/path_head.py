@@ -1,0 +1,129 @@
+"""
+FoldPath's implicit path head: a neural field x(s) conditioned on a path prototype P_j.
+
+A scalar ``s`` in [-1, 1] (relative position along the path) passes through ``L`` blocks
+
+    x^{l+1} = h^l * act(A^l x^l),   h^0 = ReLU(w^0 P_j),   h^{l+1} = ReLU(w^{l+1} [h^l; P_j])
+
+(``modulation`` conditioning, Mehta et al. 2021), or, for the paper's ablation, FoldingNet-style
+``concat`` conditioning ``x^{l+1} = act(A^l [x^l; c_j])`` with a reduced codeword
+``c_j = W P_j``. A final linear layer maps ``x^L`` to a pose (x, y, z, dx, dy, dz) whose
+orientation part is normalised to a unit vector (``F.normalize``).
+
+Activations: ``relu`` (Linear, ReLU, LayerNorm as in FoldingNet's decoder blocks), ``siren``
+(``sin(w0 z)``, Sitzmann et al. 2020 initialisation) and ``finer`` (``sin(w0 (|z| + 1) z)`` with
+the scale ``|z| + 1`` detached from the graph, Liu et al. 2024; siren initialisation, optional
+wide first-layer bias ``U(-k, k)``).
+
+The first block's pre-activation ``A^0 s`` does not depend on the query, so it is computed once
+per ``s`` (``[T, H]``) and broadcast; the codeword part of the concat layers is computed once per
+query (``[B, N, H]``) and broadcast over ``T``.
+"""
+import math
+
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+
+def _sine_init(linear, fan_in, omega0, is_first):
+    """Siren initialisation: U(-1/fan_in, 1/fan_in) first, U(+-sqrt(6/fan_in)/w0) after."""
+    bound = 1.0 / fan_in if is_first else math.sqrt(6.0 / fan_in) / omega0
+    with torch.no_grad():
+        linear.weight.uniform_(-bound, bound)
+
+
+class PathActivation(nn.Module):
+    """The head's activation ``act``: relu (with LayerNorm), siren or finer; shape-preserving."""
+
+    def __init__(self, kind, width, omega0):
+        """Build activation ``kind`` for features of ``width`` channels."""
+        super().__init__()
+        self.kind = kind
+        self.omega0 = float(omega0)
+        self.norm = nn.LayerNorm(width) if kind == 'relu' else None
+
+    def forward(self, z):
+        """Apply the activation to pre-activations ``z`` [..., H]."""
+        if self.kind == 'relu':
+            return self.norm(F.relu(z))
+        if self.kind == 'siren':
+            return torch.sin(self.omega0 * z)
+        scale = z.detach().abs() + 1.0  # finer's variable period, no gradient through it
+        return torch.sin(self.omega0 * scale * z)
+
+
+def split_pose(raw):
+    """Return poses [..., 6] from raw outputs [..., 6]: positions as is, unit orientations."""
+    return torch.cat([raw[..., :3], F.normalize(raw[..., 3:], dim=-1, eps=1e-8)], dim=-1)
+
+
+class ImplicitPathHead(nn.Module):
+    """Conditioned neural field mapping (prototype P_j [C], s) to a 6-D pose, for all j and s."""
+
+    def __init__(self, width, hidden_dim=512, num_layers=4, activation='finer',
+                 conditioning='modulation', omega0=30.0, first_bias_scale=None,
+                 concat_code_dim=32):
+        """Build a head for prototypes of ``width`` C with ``num_layers`` blocks of H units."""
+        super().__init__()
+        self.conditioning = conditioning
+        self.activation_kind = activation
+        sine = activation in ('siren', 'finer')
+        if conditioning == 'modulation':
+            # w^0: C -> H, w^{l>0}: (H + C) -> H
+            self.modulations = nn.ModuleList(
+                [nn.Linear(width, hidden_dim)]
+                + [nn.Linear(hidden_dim + width, hidden_dim) for _ in range(num_layers - 1)])
+            code_dim = 0
+        else:
+            self.code_proj = nn.Linear(width, concat_code_dim)  # FoldingNet-style reduction
+            self.code_layers = nn.ModuleList(
+                [nn.Linear(concat_code_dim, hidden_dim, bias=False) for _ in range(num_layers)])
+            code_dim = concat_code_dim
+        # A^0: 1 -> H, A^{l>0}: H -> H, then A^{L+1}: H -> 6
+        self.layers = nn.ModuleList(
+            [nn.Linear(1, hidden_dim)]
+            + [nn.Linear(hidden_dim, hidden_dim) for _ in range(num_layers - 1)])
+        self.activations = nn.ModuleList(
+            [PathActivation(activation, hidden_dim, omega0) for _ in range(num_layers)])
+        self.output = nn.Linear(hidden_dim, 6)
+        if sine:
+            for index, layer in enumerate(self.layers):
+                fan_in = layer.in_features + code_dim
+                _sine_init(layer, fan_in, omega0, is_first=index == 0)
+                if code_dim:
+                    _sine_init(self.code_layers[index], fan_in, omega0, is_first=index == 0)
+            _sine_init(self.output, hidden_dim, omega0, is_first=False)
+            if activation == 'finer' and first_bias_scale is not None:
+                with torch.no_grad():
+                    self.layers[0].bias.uniform_(-first_bias_scale, first_bias_scale)
+
+    def forward(self, prototypes, s):
+        """
+        Return poses [B, N, T, 6] (unit orientations) for ``prototypes`` [B, N, C].
+
+        ``s`` is [T] (shared by the batch) or [B, T], relative positions in [-1, 1].
+        """
+        s = s.to(prototypes.dtype).unsqueeze(-1)  # (T, 1) or (B, T, 1)
+        if s.dim() == 2:
+            s = s.unsqueeze(0)  # (1, T, 1)
+        s = s.unsqueeze(1)  # (B or 1, 1, T, 1)
+        if self.conditioning == 'modulation':
+            return self._forward_modulated(prototypes, s)
+        return self._forward_concat(prototypes, s)
+
+    def _forward_modulated(self, prototypes, s):
+        hidden = F.relu(self.modulations[0](prototypes))  # (B, N, H)
+        x = self.activations[0](self.layers[0](s)) * hidden.unsqueeze(2)  # (B, N, T, H)
+        for modulation, layer, act in zip(self.modulations[1:], self.layers[1:],
+                                          self.activations[1:]):
+            hidden = F.relu(modulation(torch.cat([hidden, prototypes], dim=-1)))  # (B, N, H)
+            x = act(layer(x)) * hidden.unsqueeze(2)  # (B, N, T, H)
+        return split_pose(self.output(x))  # (B, N, T, 6)
+
+    def _forward_concat(self, prototypes, s):
+        code = self.code_proj(prototypes)  # (B, N, D)
+        x = s
+        for code_layer, layer, act in zip(self.code_layers, self.layers, self.activations):
+            x = act(layer(x) + code_layer(code).unsqueeze(2))  # (B, N, T, H)
+        return split_pose(self.output(x))  # (B, N, T, 6)

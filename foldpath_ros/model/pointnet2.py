@@ -1,0 +1,230 @@
+"""
+PointNet++ in plain PyTorch, channels-last: FPS, ball query, grouping, SA and FP layers.
+
+All tensors are channels-last: points ``[B, N, 3]``, features ``[B, N, C]``. Distances are in
+the network's normalised units. Nothing here sorts a ``[B, S, N]`` tensor: neighbour searches
+use ``topk`` and every step except the inherently sequential FPS recurrence is vectorised over
+batch and points.
+"""
+import numpy as np
+import torch
+from torch import nn
+
+try:  # QuickFPS (C++), exact farthest point sampling, far faster than a torch loop on a CPU.
+    import fpsample
+except ImportError:  # pragma: no cover - fpsample is pinned in requirements.txt
+    fpsample = None
+
+
+def farthest_point_sample_torch(points, num_samples):
+    """
+    Return farthest-point-sampling indices ``[B, S]`` of ``points`` ``[B, N, 3]``.
+
+    Deterministic: starts at index 0 and, on ties, takes the lowest index (``argmax``
+    semantics). Vectorised over the batch; the S steps of the recurrence are sequential.
+    """
+    batch, num_points, _ = points.shape
+    if num_samples > num_points:
+        raise ValueError(f'cannot sample {num_samples} of {num_points} points')
+    indices = torch.zeros(batch, num_samples, dtype=torch.long, device=points.device)
+    nearest = torch.full((batch, num_points), float('inf'), dtype=points.dtype,
+                         device=points.device)  # (B, N) squared distance to the chosen set
+    rows = torch.arange(batch, device=points.device)
+    farthest = torch.zeros(batch, dtype=torch.long, device=points.device)
+    for step in range(num_samples):
+        indices[:, step] = farthest
+        centroid = points[rows, farthest].unsqueeze(1)  # (B, 1, 3)
+        distance = (points - centroid).square().sum(-1)  # (B, N)
+        torch.minimum(nearest, distance, out=nearest)
+        farthest = nearest.argmax(-1)  # (B,)
+    return indices
+
+
+def farthest_point_sample(points, num_samples):
+    """
+    Return FPS indices ``[B, S]`` of ``points`` ``[B, N, 3]``, deterministic, start index 0.
+
+    On the CPU without autograd this uses ``fpsample``'s exact bucket FPS (QuickFPS) per
+    cloud; elsewhere (GPU, or fpsample missing) the vectorised torch loop. Both pick the same
+    points up to exact distance ties.
+    """
+    if fpsample is None or points.device.type != 'cpu' or points.requires_grad:
+        return farthest_point_sample_torch(points, num_samples)
+    batch, num_points, _ = points.shape
+    if num_samples > num_points:
+        raise ValueError(f'cannot sample {num_samples} of {num_points} points')
+    cloud = points.detach().numpy()
+    height = 3 if num_points <= 4096 else 5  # bucket-tree height, per fpsample's guidance
+    out = np.empty((batch, num_samples), dtype=np.int64)
+    for b in range(batch):
+        out[b] = fpsample.bucket_fps_kdline_sampling(cloud[b], num_samples, h=height,
+                                                     start_idx=0)
+    return torch.from_numpy(out)
+
+
+def gather_points(values, indices):
+    """Gather rows of ``values`` ``[B, N, C]`` at ``indices`` ``[B, ...]`` -> ``[B, ..., C]``."""
+    batch = values.shape[0]
+    flat = indices.reshape(batch, -1)  # (B, M)
+    gathered = torch.gather(values, 1, flat.unsqueeze(-1).expand(-1, -1, values.shape[-1]))
+    return gathered.reshape(*indices.shape, values.shape[-1])  # (B, ..., C)
+
+
+def squared_distances(queries, points):
+    """
+    Return squared distances ``[B, S, N]`` between ``queries`` [B,S,3] and ``points`` [B,N,3].
+
+    Computed as ``|q|^2 - 2 q.p + |p|^2`` (one batched matmul) and clamped at zero.
+    """
+    inner = torch.baddbmm(points.square().sum(-1).unsqueeze(1), queries, points.transpose(1, 2),
+                          alpha=-2.0)  # (B, S, N)
+    return (inner + queries.square().sum(-1, keepdim=True)).clamp_min_(0.0)
+
+
+def ball_query(centroids, points, radius, num_neighbours):
+    """
+    Return neighbour indices ``[B, S, K]`` of each centroid among ``points`` [B, N, 3].
+
+    The K nearest points within ``radius`` (``topk`` on the distance row, no full sort),
+    nearest first; slots with no point inside the ball repeat the nearest point (the centroid
+    itself when it belongs to ``points``). ``K`` is capped at ``N``.
+    """
+    distance = squared_distances(centroids, points)  # (B, S, N)
+    k = min(num_neighbours, points.shape[1])
+    nearest_distance, indices = distance.topk(k, dim=-1, largest=False, sorted=True)  # (B,S,K)
+    outside = nearest_distance > radius * radius
+    return torch.where(outside, indices[..., :1].expand_as(indices), indices)
+
+
+def three_nn_interpolate(target_points, source_points, source_features):
+    """
+    Interpolate ``source_features`` [B, M, C] onto ``target_points`` [B, S, 3].
+
+    Inverse-distance weights over the 3 nearest source points (fewer when M < 3); returns
+    ``[B, S, C]``.
+    """
+    distance = squared_distances(target_points, source_points)  # (B, S, M)
+    k = min(3, source_points.shape[1])
+    nearest_distance, indices = distance.topk(k, dim=-1, largest=False)  # (B, S, k)
+    weights = 1.0 / (nearest_distance.sqrt() + 1e-8)
+    weights = weights / weights.sum(-1, keepdim=True)  # (B, S, k)
+    neighbours = gather_points(source_features, indices)  # (B, S, k, C)
+    return (neighbours * weights.unsqueeze(-1)).sum(2)  # (B, S, C)
+
+
+def _mlp(in_channels, channels, norm):
+    layers = []
+    for width in channels:
+        layers.append(nn.Linear(in_channels, width))
+        if norm == 'layer':
+            layers.append(nn.LayerNorm(width))
+        layers.append(nn.ReLU(inplace=True))
+        in_channels = width
+    return nn.Sequential(*layers)
+
+
+class SetAbstraction(nn.Module):
+    """
+    FPS centroids, ball-query grouping, shared MLP on [offset / radius; feature], max-pool.
+
+    The first linear layer is split: its feature part runs once per source point before
+    grouping (``N`` rows instead of ``S*K``), its offset part per neighbour; the sum equals the
+    textbook linear layer on the concatenation.
+    """
+
+    def __init__(self, num_centroids, radius, num_neighbours, in_channels, channels, norm):
+        """Build a level with ``in_channels`` input features (0: coordinates only)."""
+        super().__init__()
+        self.num_centroids = num_centroids
+        self.radius = float(radius)
+        self.num_neighbours = num_neighbours
+        first = channels[0]
+        self.offset_proj = nn.Linear(3, first)
+        self.feature_proj = nn.Linear(in_channels, first, bias=False) if in_channels else None
+        tail = [nn.LayerNorm(first)] if norm == 'layer' else []
+        tail.append(nn.ReLU(inplace=True))
+        self.first_tail = nn.Sequential(*tail)
+        self.mlp = _mlp(first, channels[1:], norm)
+        self.out_channels = channels[-1]
+
+    def forward(self, points, features):
+        """Map ``points`` [B,N,3], ``features`` [B,N,Cin] or None to [B,S,3], [B,S,Cout]."""
+        centre_index = farthest_point_sample(points, self.num_centroids)  # (B, S)
+        centroids = gather_points(points, centre_index)  # (B, S, 3)
+        neighbour_index = ball_query(centroids, points, self.radius,
+                                     self.num_neighbours)  # (B, S, K)
+        offsets = (gather_points(points, neighbour_index)
+                   - centroids.unsqueeze(2)) / self.radius  # (B, S, K, 3)
+        hidden = self.offset_proj(offsets)  # (B, S, K, C1)
+        if self.feature_proj is not None:
+            projected = self.feature_proj(features)  # (B, N, C1)
+            hidden = hidden + gather_points(projected, neighbour_index)  # (B, S, K, C1)
+        hidden = self.mlp(self.first_tail(hidden))  # (B, S, K, Cout)
+        return centroids, hidden.amax(dim=2)  # (B, S, 3), (B, S, Cout)
+
+
+class FeaturePropagation(nn.Module):
+    """3-NN interpolation from a coarse level onto a finer one, concat skip features, MLP."""
+
+    def __init__(self, coarse_channels, fine_channels, channels, norm):
+        """Build an FP layer producing ``channels[-1]`` features on the finer level."""
+        super().__init__()
+        self.mlp = _mlp(coarse_channels + fine_channels, channels, norm)
+        self.out_channels = channels[-1]
+
+    def forward(self, fine_points, fine_features, coarse_points, coarse_features):
+        """Return features ``[B, S_fine, Cout]`` on ``fine_points`` [B, S_fine, 3]."""
+        interpolated = three_nn_interpolate(fine_points, coarse_points,
+                                            coarse_features)  # (B, S_fine, C_coarse)
+        if fine_features is not None:
+            interpolated = torch.cat([interpolated, fine_features], dim=-1)
+        return self.mlp(interpolated)  # (B, S_fine, Cout)
+
+
+class PointNet2Encoder(nn.Module):
+    """
+    PointNet++ encoder giving visual tokens ``z`` [B, Z, C] and their positions [B, Z, 3].
+
+    Set abstraction runs down all levels; feature propagation runs back up for
+    ``len(propagation)`` layers only (the paper drops the last FP layer), then a linear layer
+    maps the token features to the model width.
+    """
+
+    def __init__(self, levels, propagation, width, norm='layer'):
+        """
+        Build from SA level tuples ``(num_centroids, radius, num_neighbours, channels)``.
+
+        ``propagation`` lists FP MLP widths, coarsest first; ``width`` is the output width C.
+        """
+        super().__init__()
+        self.levels = nn.ModuleList()
+        in_channels = 0
+        level_channels = []
+        for num_centroids, radius, num_neighbours, channels in levels:
+            level = SetAbstraction(num_centroids, radius, num_neighbours, in_channels,
+                                   channels, norm)
+            self.levels.append(level)
+            in_channels = level.out_channels
+            level_channels.append(in_channels)
+        self.propagation = nn.ModuleList()
+        coarse = level_channels[-1]
+        for step, channels in enumerate(propagation):
+            fine = level_channels[-2 - step]
+            layer = FeaturePropagation(coarse, fine, channels, norm)
+            self.propagation.append(layer)
+            coarse = layer.out_channels
+        self.output_proj = nn.Linear(coarse, width)
+
+    def forward(self, points):
+        """Encode ``points`` [B, P, 3] -> tokens ``z`` [B, Z, C], token positions [B, Z, 3]."""
+        level_points, level_features = [], []
+        xyz, features = points, None
+        for level in self.levels:
+            xyz, features = level(xyz, features)  # (B, S_l, 3), (B, S_l, C_l)
+            level_points.append(xyz)
+            level_features.append(features)
+        for step, layer in enumerate(self.propagation):
+            fine = len(self.levels) - 2 - step
+            features = layer(level_points[fine], level_features[fine], xyz, features)
+            xyz = level_points[fine]  # (B, S_fine, 3)
+        return self.output_proj(features), xyz  # (B, Z, C), (B, Z, 3)
