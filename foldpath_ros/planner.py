@@ -1,0 +1,407 @@
+"""
+The planner core: a point cloud in metres in, ordered and retimed spray paths out.
+
+``Planner`` wraps a FoldPath checkpoint. :meth:`Planner.plan` takes the part's cloud
+``(M, 3)`` in metres in the sensor's (or any) frame and runs the whole pipeline of DESIGN §1:
+
+1. validate: an ``(M, 3)`` numeric array; non-finite rows dropped; at least ``input_points``
+   finite points; a cloud that spans less than ``min_cloud_extent`` (all points identical)
+   is refused. Clouds above ``max_fps_input`` points are first thinned to that many with a
+   seeded uniform random subset (bounded FPS cost; deterministic for a given cloud).
+2. normalise: centre on the cloud's centroid, divide by the checkpoint's dataset scale factor
+   (DESIGN §3: ``normalised = (x - centre) / scale``; directions unchanged).
+3. farthest-point-sample ``input_points`` points (the model package's FPS).
+4. run the network at ``num_waypoints`` values of ``s`` equispaced in [-1, 1], skipping the
+   path head for queries under ``confidence_threshold``.
+5. keep paths with confidence >= threshold, at most ``max_paths``, highest confidence first.
+6. order them for execution (``foldpath_ros.ordering``), reversing paths where that is shorter.
+7. retime each one (``foldpath_ros.retime``, constant spray speed, jerk-limited).
+8. map everything back to metres in the cloud's frame.
+
+Nothing here imports ROS; the node in ``foldpath_ros.ros.node`` is a thin adapter.
+Bad input raises :class:`PlanInputError` (a ``ValueError``) saying what is wrong.
+"""
+from dataclasses import dataclass, field, fields, replace
+import math
+import time
+import uuid
+
+import numpy as np
+
+NOZZLE_AXES = ('+x', '-x', '+y', '-y', '+z', '-z')
+
+
+class PlanInputError(ValueError):
+    """A cloud the planner refuses to plan (too few points, degenerate, wrong shape)."""
+
+
+def _check_positive(name, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+            math.isfinite(value) and value > 0):
+        raise ValueError(f'{name} must be a positive finite number, got {value!r}')
+
+
+def _check_int(name, value, low, high=None):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (
+            high is not None and value > high):
+        bound = f'>= {low}' if high is None else f'in [{low}, {high}]'
+        raise ValueError(f'{name} must be an integer {bound}, got {value!r}')
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Everything that changes a plan besides the checkpoint; validated on construction."""
+
+    # Paths whose confidence is below this are dropped (and their path head never runs).
+    confidence_threshold: float = 0.5
+    # At most this many paths per plan (highest confidence first).
+    max_paths: int = 40
+    # Waypoints T per path asked of the network; None: the checkpoint's test_waypoints.
+    num_waypoints: int = None
+    # Points P the cloud is farthest-point-sampled to; None: the checkpoint's num_points.
+    input_points: int = None
+    # Tool axis that points along the spray direction (used by the ROS messages).
+    nozzle_axis: str = '+z'
+    # Distance (m) from the deposition point back along the spray direction to the TCP.
+    tcp_standoff: float = 0.0
+    # Constant TCP speed (m/s) while spraying.
+    spray_speed: float = 0.25
+    # Cartesian acceleration limit (m/s^2) of the TCP.
+    max_acceleration: float = 2.0
+    # Cartesian jerk limit (m/s^3) of the TCP.
+    max_jerk: float = 20.0
+    # Angular velocity limit (rad/s) of the spray direction.
+    max_angular_velocity: float = 3.0
+    # Angular acceleration limit (rad/s^2) of the spray direction.
+    max_angular_acceleration: float = 30.0
+    # Sample period (s) of the retimed trajectories.
+    control_period: float = 0.01
+    # Execution order starts from this point (m, the cloud's frame).
+    home: tuple = (0.0, 0.0, 0.0)
+    # Clouds whose points all lie within this radius (m) of their centroid are refused.
+    min_cloud_extent: float = 1e-3
+    # Clouds above this many points are thinned (seeded uniform subset) before FPS.
+    max_fps_input: int = 100_000
+
+    def __post_init__(self):
+        """Validate every field; raise ValueError naming the field."""
+        threshold = self.confidence_threshold
+        if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not (
+                0.0 <= threshold <= 1.0):
+            raise ValueError(f'confidence_threshold must lie in [0, 1], got {threshold!r}')
+        _check_int('max_paths', self.max_paths, 1)
+        if self.num_waypoints is not None:
+            _check_int('num_waypoints', self.num_waypoints, 2, 10_000)
+        if self.input_points is not None:
+            _check_int('input_points', self.input_points, 1)
+        if self.nozzle_axis not in NOZZLE_AXES:
+            raise ValueError(f'nozzle_axis must be one of {NOZZLE_AXES}, '
+                             f'got {self.nozzle_axis!r}')
+        standoff = self.tcp_standoff
+        if isinstance(standoff, bool) or not isinstance(standoff, (int, float)) or not (
+                math.isfinite(standoff) and standoff >= 0):
+            raise ValueError(f'tcp_standoff must be a finite number >= 0 m, got {standoff!r}')
+        for name in ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
+                     'max_angular_acceleration', 'control_period', 'min_cloud_extent'):
+            _check_positive(name, getattr(self, name))
+        home = tuple(float(value) for value in self.home)
+        if len(home) != 3 or not all(math.isfinite(value) for value in home):
+            raise ValueError(f'home must be 3 finite coordinates, got {self.home!r}')
+        object.__setattr__(self, 'home', home)
+        _check_int('max_fps_input', self.max_fps_input, 1)
+
+    def retime_limits(self):
+        """Return the ``retime.RetimeLimits`` these settings describe."""
+        from foldpath_ros.retime import RetimeLimits
+
+        return RetimeLimits(
+            spray_speed=self.spray_speed, max_acceleration=self.max_acceleration,
+            max_jerk=self.max_jerk, max_angular_velocity=self.max_angular_velocity,
+            max_angular_acceleration=self.max_angular_acceleration,
+            control_period=self.control_period)
+
+    def replace(self, **changes):
+        """Return a validated copy with ``changes`` applied."""
+        return replace(self, **changes)
+
+    @classmethod
+    def field_names(cls):
+        """Return the names of the settings, in declaration order."""
+        return tuple(item.name for item in fields(cls))
+
+
+@dataclass
+class Plan:
+    """
+    One planning result, everything in metres in the input cloud's frame.
+
+    ``paths[k]`` is the k-th path in execution order, ``(T, 6)``: deposition points and unit
+    spray directions, rows in the order the gun travels them. ``confidences[k]`` is its
+    network confidence, ``trajectories[k]`` its ``retime.Trajectory``, ``query_indices[k]``
+    the network query it came from and ``was_reversed[k]`` whether the ordering reversed it.
+    ``timings`` holds each stage's wall time in milliseconds.
+    """
+
+    plan_id: str
+    paths: list
+    confidences: np.ndarray
+    trajectories: list
+    query_indices: np.ndarray
+    was_reversed: np.ndarray
+    timings: dict
+    transit_distance: float
+    cell_time: float
+    settings: PlannerSettings
+    num_input_points: int
+    num_finite_points: int
+    centre: np.ndarray
+    scale: float
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def num_paths(self):
+        """Return the number of paths in the plan."""
+        return len(self.paths)
+
+    def path_lengths(self):
+        """Return each path's polyline length in metres, ``(K,)``."""
+        return np.array([float(np.linalg.norm(np.diff(path[:, :3], axis=0), axis=1).sum())
+                         for path in self.paths])
+
+    def durations(self):
+        """Return each retimed path's duration in seconds, ``(K,)``."""
+        return np.array([float(trajectory.duration) for trajectory in self.trajectories])
+
+    def to_dict(self, include_trajectories=True):
+        """Return the plan as plain JSON-serialisable lists and numbers."""
+        lengths, durations = self.path_lengths(), self.durations()
+        paths = []
+        for k, path in enumerate(self.paths):
+            entry = {
+                'order': k,
+                'query': int(self.query_indices[k]),
+                'confidence': float(self.confidences[k]),
+                'reversed': bool(self.was_reversed[k]),
+                'length_m': float(lengths[k]),
+                'duration_s': float(durations[k]),
+                'poses': path.tolist(),
+            }
+            if include_trajectories:
+                trajectory = self.trajectories[k]
+                entry['trajectory'] = {
+                    't': np.asarray(trajectory.t).tolist(),
+                    'positions': np.asarray(trajectory.positions).tolist(),
+                    'directions': np.asarray(trajectory.directions).tolist(),
+                    'velocities': np.asarray(trajectory.velocities).tolist(),
+                }
+            paths.append(entry)
+        settings = {name: getattr(self.settings, name) for name in PlannerSettings.field_names()}
+        settings['home'] = list(settings['home'])
+        return {
+            'plan_id': self.plan_id,
+            'units': 'metres, seconds; poses are (x, y, z, dx, dy, dz): deposition point and '
+                     'unit spray direction',
+            'num_paths': self.num_paths,
+            'transit_distance_m': float(self.transit_distance),
+            'cell_time_s': float(self.cell_time),
+            'timings_ms': {key: float(value) for key, value in self.timings.items()},
+            'num_input_points': int(self.num_input_points),
+            'num_finite_points': int(self.num_finite_points),
+            'centre': np.asarray(self.centre).tolist(),
+            'scale_m': float(self.scale),
+            'settings': settings,
+            'paths': paths,
+            **self.extras,
+        }
+
+
+class _Clock:
+    """Accumulates named stage timings in milliseconds."""
+
+    def __init__(self):
+        self.timings = {}
+        self._start = self._last = time.perf_counter()
+
+    def lap(self, name):
+        now = time.perf_counter()
+        self.timings[name] = self.timings.get(name, 0.0) + (now - self._last) * 1e3
+        self._last = now
+
+    def total(self):
+        return (time.perf_counter() - self._start) * 1e3
+
+
+class Planner:
+    """
+    A loaded FoldPath checkpoint plus :class:`PlannerSettings`; see the module docstring.
+
+    ``plan`` is safe to call from one thread at a time (the node runs it on a worker thread).
+    """
+
+    def __init__(self, model, config, normalization_scale, *, device='cpu', categories=(),
+                 metadata=None, settings=None, source=None):
+        """Wrap an eval-mode ``FoldPath`` ``model`` with its ``config`` and scale (m)."""
+        _check_positive('normalization_scale', normalization_scale)
+        self.model = model
+        self.config = config
+        self.normalization_scale = float(normalization_scale)
+        self.device = device
+        self.categories = tuple(categories)
+        self.metadata = dict(metadata or {})
+        self.source = source
+        self.settings = settings if settings is not None else PlannerSettings()
+
+    @classmethod
+    def from_checkpoint(cls, path, device='cpu', settings=None):
+        """
+        Load ``path`` (``X.safetensors`` with ``X.json`` beside it) onto ``device``.
+
+        ``device`` is ``'cpu'``, ``'cuda'`` (or ``'cuda:N'``) or ``'auto'`` (CUDA when
+        available). Raises ``checkpoint.CheckpointError`` / ``FileNotFoundError`` naming the
+        path, ``ValueError`` for an unknown or unavailable device.
+        """
+        import torch
+
+        from foldpath_ros.model.checkpoint import load_checkpoint
+
+        if device == 'auto':
+            device = 'cuda' if torch.cuda.is_available() else 'cpu'
+        if not isinstance(device, str) or not (device == 'cpu' or device.startswith('cuda')):
+            raise ValueError(f"device must be 'cpu', 'cuda' or 'auto', got {device!r}")
+        if device.startswith('cuda') and not torch.cuda.is_available():
+            raise ValueError(f'device {device!r} requested but CUDA is not available')
+        loaded = load_checkpoint(path, device=device)
+        return cls(loaded.model, loaded.config, loaded.normalization_scale, device=device,
+                   categories=loaded.categories, metadata=loaded.metadata, settings=settings,
+                   source=str(path))
+
+    def resolved(self, settings=None):
+        """Return ``settings`` (default: this planner's) with None sizes set from the model."""
+        settings = settings if settings is not None else self.settings
+        changes = {}
+        if settings.num_waypoints is None:
+            changes['num_waypoints'] = int(self.config.test_waypoints)
+        if settings.input_points is None:
+            changes['input_points'] = int(self.config.num_points)
+        return settings.replace(**changes) if changes else settings
+
+    def prepare_points(self, points, settings=None):
+        """
+        Return the finite rows of ``points`` as ``(M, 3)`` float64 metres, validated.
+
+        Raises :class:`PlanInputError` for a wrong shape, non-numeric data, fewer finite
+        points than ``input_points`` or a cloud narrower than ``min_cloud_extent``.
+        """
+        settings = self.resolved(settings)
+        try:
+            points = np.asarray(points, dtype=np.float64)
+        except (TypeError, ValueError) as error:
+            raise PlanInputError(f'points are not a numeric array: {error}') from None
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise PlanInputError(f'points must have shape (M, 3), got {points.shape}')
+        total = len(points)
+        finite = np.isfinite(points).all(axis=1)
+        if not finite.all():
+            points = points[finite]
+        needed = settings.input_points
+        if len(points) < needed:
+            raise PlanInputError(
+                f'cloud has {len(points)} finite points of {total}; the model needs at least '
+                f'{needed} (input_points)')
+        centroid = points.mean(axis=0)
+        extent = float(np.sqrt(((points - centroid) ** 2).sum(axis=1).max()))
+        if extent < settings.min_cloud_extent:
+            raise PlanInputError(
+                f'cloud is degenerate: all {len(points)} points lie within {extent:.3g} m of '
+                f'their centroid (min_cloud_extent {settings.min_cloud_extent} m)')
+        return points
+
+    def plan(self, points, settings=None, decode_ms=0.0, plan_id=None):
+        """
+        Plan spray paths for ``points`` ``(M, 3)`` metres; return a :class:`Plan`.
+
+        ``settings`` overrides this planner's settings for this call. ``decode_ms`` (time the
+        caller spent decoding the cloud) is added to the ``decode`` and ``total`` timings.
+        """
+        import torch
+
+        from foldpath_ros.model.pointnet2 import farthest_point_sample
+        from foldpath_ros.ordering import estimate_cell_time, order_paths
+        from foldpath_ros.retime import retime_path
+
+        settings = self.resolved(settings)
+        limits = settings.retime_limits()
+        clock = _Clock()
+        num_input = len(points) if hasattr(points, '__len__') else 0
+        cloud = self.prepare_points(points, settings)
+        num_finite = len(cloud)
+        clock.lap('decode')
+
+        if len(cloud) > settings.max_fps_input:
+            generator = np.random.default_rng(len(cloud))
+            keep = np.sort(generator.choice(len(cloud), settings.max_fps_input, replace=False))
+            cloud = cloud[keep]
+        centre = cloud.mean(axis=0)  # (3,)
+        scale = self.normalization_scale
+        normalised = ((cloud - centre) / scale).astype(np.float32)  # (M, 3)
+        clock.lap('normalise')
+
+        with torch.inference_mode():
+            cloud_t = torch.from_numpy(normalised).unsqueeze(0)  # (1, M, 3)
+            picked = farthest_point_sample(cloud_t, settings.input_points)  # (1, P)
+            sampled = cloud_t[0, picked[0]].unsqueeze(0).to(self.device)  # (1, P, 3)
+            clock.lap('fps')
+            s = torch.linspace(-1.0, 1.0, settings.num_waypoints, device=self.device)  # (T,)
+            poses, confidences = self.model.predict(
+                sampled, s, confidence_threshold=settings.confidence_threshold)
+            poses = poses[0].float().cpu().numpy()  # (N, T, 6)
+            confidences = confidences[0].float().cpu().numpy()  # (N,)
+        clock.lap('network')
+
+        keep = np.flatnonzero(confidences >= settings.confidence_threshold)
+        keep = keep[np.argsort(-confidences[keep], kind='stable')][:settings.max_paths]
+        candidates = []
+        for query in keep:
+            path = poses[query].astype(np.float64)  # (T, 6) normalised
+            positions = path[:, :3] * scale + centre  # (T, 3) metres
+            directions = path[:, 3:]
+            norms = np.linalg.norm(directions, axis=1, keepdims=True)
+            directions = directions / np.maximum(norms, 1e-12)  # (T, 3) unit
+            candidates.append(np.concatenate([positions, directions], axis=1))  # (T, 6)
+
+        if candidates:
+            order = order_paths(candidates, home=settings.home)
+            indices = np.asarray(order.indices, dtype=np.int64)
+            flags = np.asarray(order.reversed, dtype=bool)
+            transit = float(order.transit_distance)
+        else:
+            indices, flags, transit = np.zeros(0, np.int64), np.zeros(0, bool), 0.0
+        ordered = [candidates[i][::-1].copy() if flip else candidates[i]
+                   for i, flip in zip(indices, flags)]
+        clock.lap('order')
+
+        trajectories = [retime_path(path, limits) for path in ordered]
+        clock.lap('retime')
+        cell_time = float(estimate_cell_time(ordered, trajectories, transit,
+                                             limits)) if ordered else 0.0
+        clock.lap('order')
+
+        timings = dict(clock.timings)
+        timings['decode'] += float(decode_ms)
+        timings['total'] = clock.total() + float(decode_ms)
+        return Plan(
+            plan_id=plan_id or uuid.uuid4().hex[:12],
+            paths=ordered,
+            confidences=confidences[keep][indices].astype(np.float64),
+            trajectories=trajectories,
+            query_indices=keep[indices],
+            was_reversed=flags,
+            timings=timings,
+            transit_distance=transit,
+            cell_time=cell_time,
+            settings=settings,
+            num_input_points=num_input,
+            num_finite_points=num_finite,
+            centre=centre,
+            scale=scale,
+        )

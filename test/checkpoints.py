@@ -1,0 +1,56 @@
+"""
+Small FoldPath checkpoints for tests: the real architecture and file format, random weights.
+
+``write_tiny_checkpoint(folder)`` saves a randomly initialised (seeded) FoldPath with a tiny
+configuration through ``checkpoint.save_checkpoint``, so the node and planner tests load it
+exactly like a trained model. Import from test modules (``from checkpoints import ...``) or
+use the ``tiny_checkpoint`` fixture (session-scoped, registered by importing it in a
+conftest or a test module).
+"""
+from pathlib import Path
+
+import pytest
+
+# A FoldPath small enough to build and run in milliseconds on one CPU core.
+TINY_MODEL = {
+    'num_points': 256,
+    'num_queries': 8,
+    'width': 32,
+    'train_waypoints': 16,
+    'test_waypoints': 32,
+    'encoder': {
+        'set_abstraction': [
+            {'num_centroids': 64, 'radius': 0.3, 'num_neighbours': 16, 'channels': [16, 32]},
+            {'num_centroids': 16, 'radius': 0.6, 'num_neighbours': 16, 'channels': [32, 64]},
+        ],
+        'propagation': [],
+        'norm': 'layer',
+    },
+    'decoder': {'num_layers': 1, 'num_heads': 2, 'ffn_dim': 32, 'dropout': 0.0},
+    'head': {'kind': 'implicit', 'hidden_dim': 32, 'num_layers': 2, 'activation': 'relu',
+             'conditioning': 'modulation'},
+}
+
+#: Metres per normalised unit stored in the tiny checkpoints.
+TINY_SCALE = 0.5
+
+
+def write_tiny_checkpoint(folder, name='tiny', seed=0, scale=TINY_SCALE):
+    """Write ``folder/name.safetensors`` + ``.json`` (seeded random init); return the path."""
+    import torch
+
+    from foldpath_ros.model.checkpoint import save_checkpoint
+    from foldpath_ros.model.config import model_config_from_dict
+    from foldpath_ros.model.foldpath import build_model
+
+    torch.manual_seed(seed)
+    model = build_model(model_config_from_dict(TINY_MODEL))
+    path = save_checkpoint(Path(folder) / name, model, normalization_scale=scale,
+                           categories=['cuboids'], metadata={'purpose': 'tests', 'seed': seed})
+    return Path(path)
+
+
+@pytest.fixture(scope='session')
+def tiny_checkpoint(tmp_path_factory):
+    """Return the path of a tiny random-weight checkpoint (written once per session)."""
+    return write_tiny_checkpoint(tmp_path_factory.mktemp('tiny_checkpoint'))
