@@ -1,8 +1,7 @@
 """AP_DTW: DTW against independent implementations, hand-computed F-scores and APs."""
+from foldpath_ros.metrics import ap_dtw
 import numpy as np
 import pytest
-
-from foldpath_ros.metrics import ap_dtw
 
 
 def naive_dtw(a, b):
