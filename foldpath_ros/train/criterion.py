@@ -1,0 +1,205 @@
+"""
+FoldPath training loss: matched point loss and focal confidence loss, reported per term.
+
+``L = w_points * (L_position + L_orientation) + w_conf * L_conf`` (weights live in
+:class:`LossWeights`, outside the terms):
+
+- ``L_position``: Euclidean distance between matched predicted and GT positions, averaged over
+  the ``T`` samples of a path (normalised units).
+- ``L_orientation``: ``1 - cos`` between matched predicted and GT spray directions, averaged
+  over ``T``.
+- ``L_conf``: focal loss (Lin et al. 2017) with ``γ = 2`` in its standard form,
+  ``-(1-p)^γ log p`` on positives (queries matched to a real GT path) and ``-p^γ log(1-p)`` on
+  negatives. ``alpha`` defaults to ``None``: no class weighting, exactly the paper's equation;
+  a float ``alpha`` weights positives by ``alpha`` and negatives by ``1 - alpha``.
+
+Normalisation follows the paper's sums over paths: the path terms are summed over matched
+paths and the focal term over all queries, and both are divided by the number of matched GT
+paths in the (global) batch, so their ratio is the paper's ``L_points + L_conf``. Under DDP the
+divisor is the all-reduced count scaled by the world size, so averaged gradients equal the
+single-process gradients of the same global batch.
+
+Quality-aware confidence (``confidence_target='quality'``, off by default): the positive
+target is the matched prediction's detached quality ``q ∈ [0, 1]`` (the fraction of its
+samples within ``quality_distance`` and ``quality_angle_deg`` of the GT, the point-wise
+analogue of the F-score the metric uses) and the focal loss becomes the Quality Focal Loss of
+Li et al. 2020, ``-|q - p|^γ (q log p + (1 - q) log(1 - p))``, which equals the standard form
+for ``q ∈ {0, 1}``. Confidence then ranks paths by how good they are, not by whether a query
+was matched, which is what AP rewards and what resists the confidence head's overfitting.
+"""
+from dataclasses import dataclass
+import math
+
+import torch
+import torch.nn.functional as F
+
+CONFIDENCE_TARGETS = ('binary', 'quality')
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """Weights of the loss terms in the total (the paper uses 1 for both)."""
+
+    points: float = 1.0
+    confidence: float = 1.0
+
+    def __post_init__(self):
+        """Validate the weights."""
+        for name in ('points', 'confidence'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'LossWeights.{name} must be finite and >= 0, got {value}')
+
+
+@dataclass
+class LossTerms:
+    """Named loss terms of one batch (0-d tensors); ``total`` is the weighted sum."""
+
+    position: torch.Tensor
+    orientation: torch.Tensor
+    confidence: torch.Tensor
+    total: torch.Tensor
+    num_matched: int
+
+    @property
+    def points(self):
+        """Return ``L_points = L_position + L_orientation``."""
+        return self.position + self.orientation
+
+    def as_floats(self):
+        """Return the terms as a plain dict of Python floats (for logging)."""
+        return {'loss': float(self.total.detach()), 'points': float(self.points.detach()),
+                'position': float(self.position.detach()),
+                'orientation': float(self.orientation.detach()),
+                'conf': float(self.confidence.detach())}
+
+
+def focal_loss(probabilities, targets, gamma=2.0, alpha=None, eps=1e-6, from_logits=False):
+    """
+    Return the element-wise focal loss of probabilities against (soft) targets.
+
+    Parameters
+    ----------
+    probabilities
+        predicted confidences in ``(0, 1)``, any shape (logits when
+        ``from_logits``: then ``log p`` is computed as ``logsigmoid``, stable at any value).
+    targets
+        same shape, in ``[0, 1]``; 1 = positive, 0 = negative, fractional values
+        give the Quality Focal Loss ``-|t - p|^γ (t log p + (1 - t) log(1 - p))``.
+    gamma
+        focusing parameter γ.
+    alpha
+        ``None`` (no class weighting) or the positive-class weight in ``[0, 1]``.
+    eps
+        probabilities are clamped to ``[eps, 1 - eps]`` before the logarithms.
+    from_logits
+        ``probabilities`` holds logits.
+
+    Returns
+    -------
+        Element-wise loss, same shape as ``probabilities``.
+
+    """
+    if from_logits:
+        p = torch.sigmoid(probabilities)
+        log_p, log_not_p = F.logsigmoid(probabilities), F.logsigmoid(-probabilities)
+    else:
+        p = probabilities.clamp(eps, 1.0 - eps)
+        log_p, log_not_p = torch.log(p), torch.log1p(-p)
+    targets = targets.to(p.dtype)
+    cross_entropy = -(targets * log_p + (1.0 - targets) * log_not_p)
+    loss = (targets - p).abs().pow(gamma) * cross_entropy
+    if alpha is not None:
+        loss = loss * (alpha * targets + (1.0 - alpha) * (1.0 - targets))
+    return loss
+
+
+class SetCriterion:
+    """
+    Matched-path loss of FoldPath (see the module docstring for the terms).
+
+    Parameters
+    ----------
+    weights
+        :class:`LossWeights`.
+    gamma
+        focal γ (paper: 2).
+    alpha
+        focal α or ``None`` (paper: none).
+    confidence_target
+        ``'binary'`` (paper) or ``'quality'``.
+    quality_distance
+        position tolerance of the quality target (normalised units; the
+        F-score's δ = 0.025).
+    quality_angle_deg
+        orientation tolerance of the quality target (the F-score's 10°).
+
+    """
+
+    def __init__(self, weights=LossWeights(), gamma=2.0, alpha=None,
+                 confidence_target='binary', quality_distance=0.025, quality_angle_deg=10.0):
+        """Validate and store the loss settings."""
+        if confidence_target not in CONFIDENCE_TARGETS:
+            raise ValueError(f'confidence_target must be one of {CONFIDENCE_TARGETS}, '
+                             f'got {confidence_target!r}')
+        if not gamma >= 0.0:
+            raise ValueError(f'focal gamma must be >= 0, got {gamma}')
+        if alpha is not None and not 0.0 <= alpha <= 1.0:
+            raise ValueError(f'focal alpha must be None or in [0, 1], got {alpha}')
+        if not (quality_distance > 0.0 and 0.0 < quality_angle_deg < 180.0):
+            raise ValueError('quality_distance must be > 0 and quality_angle_deg in (0, 180)')
+        self.weights = weights
+        self.gamma = gamma
+        self.alpha = alpha
+        self.confidence_target = confidence_target
+        self.quality_distance = quality_distance
+        self.quality_cos = math.cos(math.radians(quality_angle_deg))
+
+    def __call__(self, poses, confidences, targets, match, normalizer=None, logits=False):
+        """
+        Return :class:`LossTerms` for one batch.
+
+        Parameters
+        ----------
+        poses
+            ``(B, N, T, 6)`` predicted poses (positions + unit directions).
+        confidences
+            ``(B, N)`` predicted confidences in ``(0, 1)`` (logits if ``logits``).
+        targets
+            :class:`foldpath_ros.train.targets.PathTargets` with ``paths (B, G, T, 6)``.
+        match
+            :class:`foldpath_ros.train.matcher.Match` for these poses and targets.
+        normalizer
+            divisor of the summed terms; default the number of matched paths
+            (at least 1). DDP passes the global count divided by the world size.
+        logits
+            ``confidences`` are logits (numerically stable focal loss).
+
+        """
+        batch_idx, query_idx, target_idx = match.batch_indices()
+        num_matched = int(batch_idx.numel())
+        if normalizer is None:
+            normalizer = float(max(num_matched, 1))
+        matched_pred = poses[batch_idx, query_idx]  # (M, T, 6)
+        matched_gt = targets.paths[batch_idx, target_idx].to(poses.dtype)  # (M, T, 6)
+        distance = torch.linalg.vector_norm(
+            matched_pred[..., :3] - matched_gt[..., :3], dim=-1)  # (M, T)
+        cosine = F.cosine_similarity(matched_pred[..., 3:], matched_gt[..., 3:], dim=-1,
+                                     eps=1e-8)  # (M, T)
+        position = distance.mean(dim=-1).sum() / normalizer
+        orientation = (1.0 - cosine).mean(dim=-1).sum() / normalizer
+
+        conf_target = torch.zeros_like(confidences)  # (B, N)
+        if self.confidence_target == 'binary':
+            conf_target[batch_idx, query_idx] = 1.0
+        else:
+            with torch.no_grad():
+                good = (distance < self.quality_distance) & (cosine > self.quality_cos)
+                conf_target[batch_idx, query_idx] = good.to(conf_target.dtype).mean(dim=-1)
+        confidence = focal_loss(confidences, conf_target, self.gamma, self.alpha,
+                                from_logits=logits).sum() \
+            / normalizer
+        total = self.weights.points * (position + orientation) \
+            + self.weights.confidence * confidence
+        return LossTerms(position=position, orientation=orientation, confidence=confidence,
+                         total=total, num_matched=num_matched)

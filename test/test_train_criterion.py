@@ -1,0 +1,125 @@
+"""Tests of the FoldPath loss terms."""
+import math
+
+from foldpath_ros.train.criterion import focal_loss, LossWeights, SetCriterion
+from foldpath_ros.train.matcher import hungarian_match
+from foldpath_ros.train.targets import PathTargets
+import pytest
+import torch
+
+
+def test_focal_loss_hand_values():
+    p = torch.tensor([0.8, 0.3])
+    t = torch.tensor([1.0, 0.0])
+    expected = [0.2 ** 2 * -math.log(0.8), 0.3 ** 2 * -math.log(0.7)]
+    assert focal_loss(p, t).tolist() == pytest.approx(expected, rel=1e-5)
+    weighted = focal_loss(p, t, alpha=0.25).tolist()
+    assert weighted == pytest.approx([0.25 * expected[0], 0.75 * expected[1]], rel=1e-5)
+    # Quality target 0.6 at p = 0.8: |0.6-0.8|^2 * BCE(0.6, 0.8).
+    bce = -(0.6 * math.log(0.8) + 0.4 * math.log(0.2))
+    assert focal_loss(torch.tensor([0.8]), torch.tensor([0.6])).item() == \
+        pytest.approx(0.04 * bce, rel=1e-5)
+
+
+def make_case():
+    """Two samples, N=3 queries, T=4: sample 0 has 2 GT paths, sample 1 one."""
+    torch.manual_seed(0)
+    poses = torch.randn(2, 3, 4, 6)
+    poses[..., 3:] = torch.nn.functional.normalize(poses[..., 3:], dim=-1)
+    gt = torch.randn(2, 2, 4, 6)
+    gt[..., 3:] = torch.nn.functional.normalize(gt[..., 3:], dim=-1)
+    mask = torch.tensor([[True, True], [True, False]])
+    targets = PathTargets(paths=gt, mask=mask, counts=[2, 1])
+    confidences = torch.tensor([[0.9, 0.2, 0.6], [0.1, 0.7, 0.4]])
+    return poses, confidences, targets
+
+
+def test_terms_against_hand_computation():
+    poses, confidences, targets = make_case()
+    match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
+    terms = SetCriterion()(poses, confidences, targets, match)
+    pairs = list(zip(*[t.tolist() for t in match.batch_indices()]))
+    assert len(pairs) == 3 and terms.num_matched == 3
+    position = orientation = 0.0
+    for b, q, g in pairs:
+        for t in range(4):
+            position += float((poses[b, q, t, :3] - targets.paths[b, g, t, :3]).norm()) / 4
+            orientation += (1 - float(poses[b, q, t, 3:] @ targets.paths[b, g, t, 3:])) / 4
+    positives = {(b, q) for b, q, _ in pairs}
+    conf = 0.0
+    for b in range(2):
+        for q in range(3):
+            p = float(confidences[b, q])
+            conf += (1 - p) ** 2 * -math.log(p) if (b, q) in positives \
+                else p ** 2 * -math.log(1 - p)
+    assert terms.position.item() == pytest.approx(position / 3, rel=1e-5)
+    assert terms.orientation.item() == pytest.approx(orientation / 3, rel=1e-5)
+    assert terms.confidence.item() == pytest.approx(conf / 3, rel=1e-5)
+    assert terms.total.item() == pytest.approx((position + orientation + conf) / 3, rel=1e-5)
+    weighted = SetCriterion(LossWeights(points=2.0, confidence=0.5))(
+        poses, confidences, targets, match)
+    assert weighted.total.item() == pytest.approx(
+        (2 * (position + orientation) + 0.5 * conf) / 3, rel=1e-5)
+
+
+def test_gradients_reach_only_matched_path_outputs():
+    poses, confidences, targets = make_case()
+    poses.requires_grad_(True)
+    confidences.requires_grad_(True)
+    match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
+    SetCriterion()(poses, confidences, targets, match).total.backward()
+    matched = torch.zeros(2, 3, dtype=torch.bool)
+    b, q, _ = match.batch_indices()
+    matched[b, q] = True
+    per_query = poses.grad.abs().sum(dim=(-1, -2))  # (B, N)
+    assert (per_query[matched] > 0).all()
+    assert (per_query[~matched] == 0).all()
+    assert (confidences.grad != 0).all()  # every query gets a confidence target
+
+
+def test_quality_target_binary_limits_and_detached():
+    poses, confidences, targets = make_case()
+    exact = poses.clone()
+    match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
+    b, q, g = match.batch_indices()
+    exact[b, q] = targets.paths[b, g]  # perfect predictions: quality 1 everywhere
+    binary = SetCriterion()(exact, confidences, targets, match)
+    quality = SetCriterion(confidence_target='quality')(exact, confidences, targets, match)
+    assert quality.confidence.item() == pytest.approx(binary.confidence.item(), rel=1e-6)
+    # Far-off predictions: quality 0, so matched queries are pushed down like negatives.
+    far = poses.clone()
+    far[..., :3] += 10.0
+    match = hungarian_match(far[..., :3], targets.paths[..., :3], targets.mask)
+    terms = SetCriterion(confidence_target='quality')(far, confidences, targets, match)
+    all_negative = sum(float(p) ** 2 * -math.log(1 - float(p)) for p in confidences.flatten())
+    assert terms.confidence.item() == pytest.approx(all_negative / 3, rel=1e-5)
+
+
+def test_empty_batch_gives_confidence_only():
+    poses = torch.randn(1, 2, 3, 6, requires_grad=True)
+    targets = PathTargets(paths=torch.zeros(1, 1, 3, 6), mask=torch.zeros(1, 1, dtype=bool),
+                          counts=[0])
+    match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
+    terms = SetCriterion()(poses, torch.tensor([[0.5, 0.1]]), targets, match)
+    assert terms.position.item() == 0.0 and terms.num_matched == 0
+    assert terms.confidence.item() == pytest.approx(
+        0.25 * -math.log(0.5) + 0.01 * -math.log(0.9), rel=1e-5)
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match='confidence_target'):
+        SetCriterion(confidence_target='iou')
+    with pytest.raises(ValueError, match='alpha'):
+        SetCriterion(alpha=1.5)
+    with pytest.raises(ValueError, match='points'):
+        LossWeights(points=-1.0)
+
+
+def test_focal_from_logits_equals_probabilities():
+    logits = torch.tensor([-3.0, 0.2, 2.5])
+    targets = torch.tensor([1.0, 0.0, 0.7])
+    assert torch.allclose(focal_loss(logits, targets, from_logits=True),
+                          focal_loss(logits.sigmoid(), targets), rtol=1e-5)
+    # Stable where the probability form saturates: a confident, wrong logit stays finite.
+    assert torch.isfinite(focal_loss(torch.tensor([-80.0]), torch.tensor([1.0]),
+                                     from_logits=True)).all()
