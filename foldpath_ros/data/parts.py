@@ -11,7 +11,8 @@ paint-shop programmer would raster, each with its own frame, in the order they a
 
 Conventions shared by all categories: the gun works from outside the part; the painting side
 of windows and shelves (their front) faces -y; parts stand on the plane z = 0 and their
-bottom face (the one they rest on) is not painted.
+bottom face (the one they rest on) is not painted and the gun never runs below it; windows
+hang from a conveyor, so their bottom edge is painted too.
 
 - ``cuboids``: one box, each side drawn in 0.2-1.5 m. Painted: top and the four walls
   (5 panels).
@@ -211,14 +212,16 @@ _Y = np.array([0.0, 1.0, 0.0])
 _Z = np.array([0.0, 0.0, 1.0])
 
 
-def wall_panel(name, lower, upper, normal, overshoot=(True, True), corrugation_factory=None):
+def wall_panel(name, lower, upper, normal, overshoot=(True, True), corrugation_factory=None,
+               on_floor=False):
     """
     Return the raster panel of a vertical face of the box ``[lower, upper]``.
 
     ``normal`` is one of +-x, +-y (outward). Seen from outside, passes run left to right
     starting at the top when the face is at least as wide as it is tall, otherwise top to
     bottom starting at the left. ``corrugation_factory(axis, length)`` may return a
-    :class:`Corrugation` along the horizontal coordinate.
+    :class:`Corrugation` along the horizontal coordinate. ``on_floor``: the part stands on
+    the floor at ``lower[2]``, so vertical passes turn above it instead of overshooting.
     """
     lower = np.asarray(lower, dtype=float)
     upper = np.asarray(upper, dtype=float)
@@ -237,6 +240,8 @@ def wall_panel(name, lower, upper, normal, overshoot=(True, True), corrugation_f
         corr = corrugation_factory(0, width) if corrugation_factory else None
         return _panel(name, top_left, right, -_Z, normal, width, height, overshoot, corr)
     corr = corrugation_factory(1, width) if corrugation_factory else None
+    if on_floor:
+        overshoot = (overshoot[0], False)
     return _panel(name, top_left, -_Z, right, normal, height, width, overshoot, corr)
 
 
@@ -269,7 +274,7 @@ def _cuboid(rng):
     mesh = boxes_mesh([(lower, upper)])
     panels = [horizontal_panel('top', lower, upper, up=True)]
     for name, normal in (('front', -_Y), ('right', _X), ('back', _Y), ('left', -_X)):
-        panels.append(wall_panel(name, lower, upper, normal))
+        panels.append(wall_panel(name, lower, upper, normal, on_floor=True))
     return mesh, panels, {'size': size.tolist()}
 
 
@@ -354,9 +359,9 @@ def _shelf(rng):
 
     lower, upper = np.array([x0, 0.0, 0.0]), np.array([-x0, depth, height])
     panels = [horizontal_panel('outer_top', lower, upper, up=True),
-              wall_panel('outer_left', lower, upper, -_X),
-              wall_panel('outer_right', lower, upper, _X),
-              wall_panel('outer_back', lower, upper, _Y)]
+              wall_panel('outer_left', lower, upper, -_X, on_floor=True),
+              wall_panel('outer_right', lower, upper, _X, on_floor=True),
+              wall_panel('outer_back', lower, upper, _Y, on_floor=True)]
     xl, xr, yb = x0 + board, -x0 - board, depth - back
     for k, (low, high) in enumerate(compartments):
         inner_w = xr - xl
@@ -409,7 +414,8 @@ def _container(rng):
                 return None
             return _corrugation(kind, axis, extent, amplitude, period_hint)
 
-        walls.append(wall_panel(name, lower, upper, normal, corrugation_factory=factory))
+        walls.append(wall_panel(name, lower, upper, normal, corrugation_factory=factory,
+                                on_floor=True))
 
     # Footprint outline, counter-clockwise seen from above, walls in order front, right, back,
     # left; each wall contributes its horizontal samples (offset outward) except its last.
