@@ -1,0 +1,800 @@
+"""
+Retiming of one spray path into a jerk-limited trajectory at constant spray speed.
+
+A network path is a list of poses ``(T, 6)``: deposition points (m) and unit spray directions.
+:func:`retime_path` turns it into a trajectory sampled at the controller period:
+
+1. **Smooth.** One FITPACK smoothing spline (``scipy.interpolate.splprep``, quintic where
+   there are enough poses) over the positions and the scaled directions, parameterised by the
+   chord length of the input. The smoothing factor follows from the expected noise
+   (``RetimeLimits.position_noise``/``direction_noise``), no per-path search: an interpolating
+   spline would turn pose noise into curvature noise that pins the speed low. If the smoothed
+   curve strays more than ``max_deviation`` from the input polyline, or degenerates (a cusp,
+   a direction collapsing to zero), the fit is repeated with less smoothing, down to
+   interpolation.
+2. **Arc length and speed caps.** On a dense grid the curve is parameterised by arc length
+   ``s``; with ``p(s)`` the curve, ``kappa = |p''|`` its curvature and ``n(s)`` the unit spray
+   direction, a traversal with speed ``v = ds/dt`` and tangential acceleration
+   ``a_t = d2s/dt2`` and jerk ``j_t`` has::
+
+       acceleration = p' a_t + p'' v^2                      |.| = sqrt(a_t^2 + kappa^2 v^4)
+       jerk         = p' j_t + 3 p'' v a_t + p''' v^3       |.| <= |j_t| + 3 kappa v |a_t|
+                                                                   + |p'''| v^3
+       angular velocity      |n' v|                         (n' in rad/m)
+       angular acceleration  |n'' v^2 + n' a_t| <= |n''| v^2 + |n'| |a_t|
+
+   where ``|p'''| = sqrt(kappa'^2 + kappa^4 + kappa^2 tau^2)`` (``tau`` the torsion): the
+   ``v^3 kappa'`` and ``v^3 kappa^2`` jerk terms of a curve driven at constant speed. The
+   pointwise speed cap is the smallest of ``spray_speed``, ``sqrt(0.8 a_max / kappa)``,
+   ``(0.5 j_max / |p'''|)^(1/3)``, ``0.95 w_max / |n'|`` and ``sqrt(0.5 alpha_max / |n''|)``.
+   The cap is quantised down to a ladder (``spray_speed``, ``0.985 spray_speed`` -- still
+   within the spraying band --, then steps of 10 %) and split into zones of constant cap.
+   Short zones faster than both neighbours are lowered into a neighbour (conservative).
+3. **Plan ``s(t)`` with 1-DoF ruckig, zone by zone.** Each zone gets the tangential limits that
+   the remaining budget leaves: ``a_z = min(sqrt(a_max^2 - (kappa c^2)^2),
+   (alpha_max - |n''| c^2) / |n'|, R / (6 kappa c))`` with ``R = j_max - |p'''| c^3``, and
+   ``j_z = R - 3 kappa c a_z`` (maxima over the zone, ``c`` its cap), so the Cartesian
+   bounds above hold everywhere in the zone. Zone boundaries are passed with zero tangential
+   acceleration at velocities ``w_i <= min(caps of both zones)`` that a backward and a forward
+   pass make reachable: the shortest jerk-limited change ``w0 -> w1`` with zero end
+   accelerations covers ``(w0 + w1) / 2 * T`` with ``T = dw/a + a/j`` (``dw >= a^2/j``) or
+   ``T = 2 sqrt(dw/j)``, solved in closed form for the largest admissible ``w``. Then one
+   ruckig state-to-state call per zone (``min_velocity = 0``, so it never backs up) from
+   ``(s_i, w_i, 0)`` to ``(s_i+1, w_i+1, 0)`` with ``max_velocity = c``: the time-optimal
+   profile cruises at exactly ``c`` -- exactly ``spray_speed`` on straight passes -- and
+   ramps only where the caps or the start/stop at rest require it. Ruckig's
+   ``intermediate_positions`` (waypoints) are never used: the community build sends them to
+   a remote service.
+4. **Map back and verify.** ``s(t)`` is sampled at ``control_period``; ``u(s)`` comes from a
+   cubic Hermite inverse of the arc-length table (exact slopes ``1/|dp/du|``); positions from
+   the spline, directions by renormalising the direction spline. The sampled result is
+   verified by finite differences (speed, acceleration, jerk, angular velocity and
+   acceleration) and by its deviation from the input polyline. If a limit is exceeded (to a
+   relative ``1e-6``) the offending planning limit is scaled down and the path replanned, at
+   most ``MAX_REPLANS`` times; a trajectory that cannot be made to comply raises
+   :class:`RetimeError` -- a violating trajectory is never returned.
+
+The gun sprays (``Trajectory.spraying``) where the speed is within ``SPRAY_SPEED_BAND``
+(+-2 %) of ``spray_speed`` and the sample lies on the input path, not on its ``overtravel``
+extensions (straight extensions along the end tangents, so that ramps happen off the part).
+"""
+
+from dataclasses import dataclass, field
+import math
+import warnings
+
+import numpy as np
+from ruckig import InputParameter, Result, Ruckig, RuckigError
+from ruckig import Trajectory as RuckigTrajectory
+from scipy.interpolate import BSpline, CubicHermiteSpline, splprep
+
+# The gun fires where the speed is within this fraction of spray_speed.
+SPRAY_SPEED_BAND = 0.02
+# Bounded re-planning after a failed verification (scale the offending limit down each time).
+MAX_REPLANS = 5
+# Relative tolerance of the verification (rounding of sampled finite differences).
+VERIFY_TOLERANCE = 1e-6
+# Budget fractions of the pointwise speed caps (the rest is left to tangential ramps).
+LATERAL_ACCELERATION_FRACTION = 0.8
+GEOMETRIC_JERK_FRACTION = 0.5
+ANGULAR_VELOCITY_FRACTION = 0.95
+ANGULAR_ACCELERATION_FRACTION = 0.5
+# Cap ladder: spray_speed, then this (still spraying), then steps of SPEED_STEP.
+SPEED_LADDER_TOP = 0.985
+SPEED_STEP = 0.9
+# No zone is capped below this fraction of spray_speed (0.1 % of it).
+MIN_SPEED_FRACTION = 1e-3
+# Positions closer than this (m) to the previous kept pose are merged into it.
+DUPLICATE_DISTANCE = 1e-6
+# Paths shorter than this (m) are refused.
+MIN_PATH_LENGTH = 1e-4
+# Input directions must have a norm within this of 1.
+UNIT_TOLERANCE = 1e-3
+# Consecutive input directions turning more than this (rad) are refused as a flip.
+MAX_DIRECTION_STEP = math.radians(135.0)
+# Refuse trajectories with more samples than this (a path that would take hours).
+MAX_SAMPLES = 2_000_000
+# Smoothing factors tried in order (multiples of the noise-derived FITPACK factor).
+SMOOTHING_SCHEDULE = (1.0, 0.25, 0.0)
+
+
+class RetimeError(ValueError):
+    """A path that cannot be retimed within the limits (or whose fit degenerated)."""
+
+
+def _check_number(name, value, minimum=0.0, strict=True):
+    """Return ``value`` as a float after checking it is finite and above ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f'RetimeLimits.{name} must be a number, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value) or (value <= minimum if strict else value < minimum):
+        relation = '>' if strict else '>='
+        raise ValueError(f'RetimeLimits.{name} must be finite and {relation} {minimum:g}, '
+                         f'got {value!r}')
+    return value
+
+
+@dataclass(frozen=True)
+class RetimeLimits:
+    """
+    Limits and settings for :func:`retime_path` (SI units), validated on construction.
+
+    The defaults suit an industrial spray gun on a 6-axis arm: 0.3 m/s spray speed (typical
+    for air spray guns, 0.2-0.5 m/s), 2 m/s^2 and 20 m/s^3 at the TCP (well inside what the
+    arm delivers, gentle enough for a uniform film), 3 rad/s and 30 rad/s^2 for the spray
+    direction, and a 4 ms controller period (ABB EGM, KUKA RSI).
+    """
+
+    # TCP speed (m/s) while spraying; also the overall speed limit.
+    spray_speed: float = 0.3
+    # Cartesian acceleration limit (m/s^2) of the deposition point.
+    max_acceleration: float = 2.0
+    # Cartesian jerk limit (m/s^3).
+    max_jerk: float = 20.0
+    # Angular velocity limit (rad/s) of the spray direction.
+    max_angular_velocity: float = 3.0
+    # Angular acceleration limit (rad/s^2) of the spray direction.
+    max_angular_acceleration: float = 30.0
+    # Sample period (s) of the output, the robot controller's period.
+    control_period: float = 0.004
+    # Straight extension (m) along each end tangent, not sprayed, for ramps off the part.
+    overtravel: float = 0.0
+    # Expected noise (m, standard deviation per coordinate) of the input deposition points;
+    # sets the smoothing spline's residual budget. 0: interpolate the poses.
+    position_noise: float = 0.5e-3
+    # Expected noise (rad, standard deviation per component) of the input spray directions.
+    direction_noise: float = math.radians(1.0)
+    # Largest accepted distance (m) between the trajectory and the input polyline.
+    max_deviation: float = 5e-3
+
+    def __post_init__(self):
+        """Validate every field; raise ValueError naming the field."""
+        for name in ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
+                     'max_angular_acceleration', 'control_period', 'max_deviation'):
+            object.__setattr__(self, name, _check_number(name, getattr(self, name)))
+        for name in ('overtravel', 'position_noise', 'direction_noise'):
+            object.__setattr__(self, name, _check_number(name, getattr(self, name),
+                                                         strict=False))
+        if self.control_period > 1.0:
+            raise ValueError(f'RetimeLimits.control_period must be <= 1 s, '
+                             f'got {self.control_period!r}')
+
+
+@dataclass
+class Trajectory:
+    """
+    A retimed spray path sampled every ``control_period`` seconds (``K`` samples).
+
+    ``t`` (K,) s from 0 in steps of the control period; the last sample is the first at or
+    after ``duration`` (the robot holds the final pose). ``positions`` (K, 3) m deposition
+    points, ``directions`` (K, 3) unit spray directions, ``velocities`` and ``accelerations``
+    (K, 3) m/s and m/s^2, ``angular_velocities`` (K, 3) rad/s of the spray direction,
+    ``arc_length`` (K,) m along the smoothed path (overtravel included), ``spraying`` (K,)
+    bool. The ``max_*`` fields are the verified maxima of the sampled result (finite
+    differences at the control period, and the analytic values at the samples), each within
+    its limit; ``max_deviation`` (m) is the largest distance between the trajectory and the
+    input polyline (both ways, overtravel extensions included).
+    """
+
+    t: np.ndarray
+    positions: np.ndarray
+    directions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
+    angular_velocities: np.ndarray
+    arc_length: np.ndarray
+    spraying: np.ndarray
+    duration: float
+    path_length: float
+    max_speed: float
+    max_acceleration: float
+    max_jerk: float
+    max_angular_velocity: float
+    max_angular_acceleration: float
+    max_deviation: float
+    limits: RetimeLimits
+    replans: int = 0
+    _evaluate: object = field(default=None, repr=False, compare=False)
+
+    @property
+    def speeds(self):
+        """Return the TCP speed (m/s) at each sample, ``(K,)``."""
+        return np.linalg.norm(self.velocities, axis=1)
+
+    @property
+    def poses(self):
+        """Return the sampled poses ``(K, 6)``: positions (m) and unit directions."""
+        return np.concatenate([self.positions, self.directions], axis=1)  # (K, 6)
+
+    def at(self, t):
+        """
+        Evaluate the trajectory at time(s) ``t`` (s); return poses ``(6,)`` or ``(len(t), 6)``.
+
+        Exact evaluation of the planned ``s(t)`` and the smoothed path (not interpolation
+        between samples); times are clamped to ``[0, duration]``.
+        """
+        times = np.asarray(t, dtype=np.float64)
+        if not np.all(np.isfinite(times)):
+            raise ValueError('Trajectory.at: times must be finite')
+        return self._evaluate(times)
+
+
+# --------------------------------------------------------------------------------------------
+# Input validation
+
+
+def _validated_poses(path):
+    """Return the path as a float64 ``(M, 6)`` array without consecutive duplicates."""
+    try:
+        poses = np.array(path, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f'path must be a (T, 6) array of numbers: {error}') from None
+    if poses.ndim != 2 or poses.shape[1] != 6:
+        raise ValueError(f'path must have shape (T, 6), got {poses.shape}')
+    if len(poses) < 2:
+        raise ValueError(f'path needs at least 2 poses, got {len(poses)}')
+    bad = ~np.all(np.isfinite(poses), axis=1)
+    if bad.any():
+        raise ValueError(f'path row {int(np.flatnonzero(bad)[0])} is not finite: '
+                         f'{poses[bad][0].tolist()}')
+    norms = np.linalg.norm(poses[:, 3:], axis=1)  # (T,)
+    bad = np.abs(norms - 1.0) > UNIT_TOLERANCE
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        kind = 'zero' if norms[row] < 1e-9 else 'not a unit vector'
+        raise ValueError(f'path row {row}: spray direction {poses[row, 3:].tolist()} is {kind} '
+                         f'(norm {norms[row]:.6g})')
+    poses[:, 3:] /= norms[:, None]
+    steps = np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1)  # (T-1,)
+    keep = np.concatenate([[0], np.flatnonzero(steps > DUPLICATE_DISTANCE) + 1])
+    if len(keep) < len(poses):
+        # Merge runs of near-duplicates into the first pose of each run (rare: walk them).
+        kept = [0]
+        for row in range(1, len(poses)):
+            if np.linalg.norm(poses[row, :3] - poses[kept[-1], :3]) > DUPLICATE_DISTANCE:
+                kept.append(row)
+        keep = np.asarray(kept)
+    poses = poses[keep]
+    if len(poses) < 2:
+        raise ValueError('path has fewer than 2 distinct deposition points')
+    length = float(np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1).sum())
+    if length < MIN_PATH_LENGTH:
+        raise ValueError(f'path length {length:.3g} m is below {MIN_PATH_LENGTH:g} m')
+    cosines = np.einsum('ij,ij->i', poses[1:, 3:], poses[:-1, 3:])  # (M-1,)
+    flips = cosines < math.cos(MAX_DIRECTION_STEP)
+    if flips.any():
+        row = int(np.flatnonzero(flips)[0]) + 1
+        angle = math.degrees(math.acos(max(-1.0, float(cosines[row - 1]))))
+        raise ValueError(f'path row {row}: spray direction turns {angle:.0f} deg from the '
+                         f'previous pose (more than {math.degrees(MAX_DIRECTION_STEP):.0f})')
+    return poses, length
+
+
+def _end_tangent(positions, length):
+    """Return the unit tangent leaving ``positions[0]`` along a chord of up to 20 mm."""
+    distances = np.linalg.norm(positions - positions[0], axis=1)  # (M,)
+    reach = min(0.25 * length, 0.02)
+    far = np.flatnonzero(distances >= reach)
+    chord = positions[far[0] if len(far) else -1] - positions[0]
+    return chord / np.linalg.norm(chord)
+
+
+def _with_overtravel(poses, length, overtravel):
+    """Extend ``poses`` straight along both end tangents; return (poses, first, last row)."""
+    if overtravel <= 0:
+        return poses, 0, len(poses) - 1
+    spacing = length / (len(poses) - 1)
+    count = max(2, int(math.ceil(overtravel / spacing)))
+    steps = np.linspace(overtravel, overtravel / count, count)  # (C,) far to near
+    head_tangent = _end_tangent(poses[:, :3], length)
+    tail_tangent = _end_tangent(poses[::-1, :3], length)
+    head = np.empty((count, 6))
+    head[:, :3] = poses[0, :3] - steps[:, None] * head_tangent
+    head[:, 3:] = poses[0, 3:]
+    tail = np.empty((count, 6))
+    tail[:, :3] = poses[-1, :3] - steps[::-1, None] * tail_tangent
+    tail[:, 3:] = poses[-1, 3:]
+    return np.concatenate([head, poses, tail]), count, count + len(poses) - 1
+
+
+# --------------------------------------------------------------------------------------------
+# Geometry: smoothing spline, arc length, speed-cap ingredients
+
+
+def _segment_distances(points, starts, ends):
+    """Distances ``(..., W)`` of ``points`` ``(..., 1, 3)`` to segments ``(..., W, 3)``."""
+    edge = ends - starts
+    length2 = np.einsum('...i,...i->...', edge, edge)
+    offset = points - starts
+    along = np.einsum('...i,...i->...', offset, edge) / np.maximum(length2, 1e-300)
+    along = np.clip(along, 0.0, 1.0)
+    closest = starts + along[..., None] * edge
+    return np.linalg.norm(points - closest, axis=-1)
+
+
+def _polyline_distance(points, point_params, vertices, vertex_params, window):
+    """
+    Distance of each point to the polyline through ``vertices``, searched near its parameter.
+
+    ``points`` (K, 3) with parameters ``point_params`` (K,), ``vertices`` (M, 3) with
+    increasing ``vertex_params`` (M,); the segments within ``window`` of the matching one are
+    searched, so the result is an upper bound of the true distance (conservative).
+    """
+    segment = np.clip(np.searchsorted(vertex_params, point_params) - 1, 0, len(vertices) - 2)
+    offsets = np.arange(-window, window + 1)  # (W,)
+    candidates = np.clip(segment[:, None] + offsets, 0, len(vertices) - 2)  # (K, W)
+    distances = _segment_distances(points[:, None, :], vertices[candidates],
+                                   vertices[candidates + 1])  # (K, W)
+    return distances.min(axis=1)
+
+
+def _unit_rows(vectors):
+    """Return ``vectors`` (N, 3) divided by their norms, and the norms (N,)."""
+    norms = np.linalg.norm(vectors, axis=1)
+    return vectors / norms[:, None], norms
+
+
+@dataclass
+class _Geometry:
+    """The smoothed path: spline, dense arc-length grid and the speed-cap ingredients."""
+
+    spline: BSpline          # u -> (6,) positions and scaled directions
+    first: BSpline
+    second: BSpline
+    direction_scale: float   # directions are stored multiplied by this
+    u: np.ndarray            # (G,) dense grid of the spline parameter
+    s: np.ndarray            # (G,) arc length (m) at u
+    s_of_u: object           # callable, arc length of a parameter
+    u_of_s: CubicHermiteSpline
+    curvature: np.ndarray    # (G,) 1/m
+    third: np.ndarray        # (G,) |d3p/ds3| 1/m^2
+    turn: np.ndarray         # (G,) |dn/ds| rad/m
+    turn_rate: np.ndarray    # (G,) |d2n/ds2| rad/m^2
+    spray_start: float       # arc length (m) where the input path (no overtravel) starts
+    spray_end: float
+    deviation: float         # max distance (m) of input vertices to the dense curve
+
+    @property
+    def length(self):
+        """Return the arc length of the smoothed path, in metres."""
+        return float(self.s[-1])
+
+
+# Median of the Rayleigh distribution of |e_i - (e_i-1 + e_i+1) / 2| over two dimensions, for
+# independent noise of unit standard deviation per coordinate: sqrt(2 ln 2) * sqrt(1.5).
+_RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0)) * math.sqrt(1.5)
+
+
+def _noise_estimate(positions, directions):
+    """
+    Robust noise estimates (m, rad) of a path, per coordinate: ``(sigma_p, sigma_d)``.
+
+    The median distance of each interior deposition point from the chord of its neighbours
+    (and of each direction from its neighbours' mean) over the Rayleigh median: zero for a
+    clean, mostly straight raster, about the noise for a noisy one, larger on curved paths
+    (where the configured noise bound applies instead).
+    """
+    if len(positions) < 3:
+        return 0.0, 0.0
+    before, middle, after = positions[:-2], positions[1:-1], positions[2:]
+    chord, _ = _unit_rows(after - before)  # (M-2, 3)
+    offset = middle - before
+    perpendicular = offset - np.einsum('ij,ij->i', offset, chord)[:, None] * chord
+    sigma_p = float(np.median(np.linalg.norm(perpendicular, axis=1))) / _RAYLEIGH_MEDIAN
+    bend = directions[1:-1] - 0.5 * (directions[:-2] + directions[2:])
+    sigma_d = float(np.median(np.linalg.norm(bend, axis=1))) / _RAYLEIGH_MEDIAN
+    return sigma_p, sigma_d
+
+
+def _fit_geometry(poses, first_row, last_row, limits, smoothing):
+    """Fit the smoothing spline to ``poses`` (M, 6); return a ``_Geometry`` or None."""
+    positions = poses[:, :3]
+    count = len(poses)
+    chords = np.linalg.norm(np.diff(positions, axis=0), axis=1)  # (M-1,)
+    u_in = np.concatenate([[0.0], np.cumsum(chords)])
+    u_in /= u_in[-1]
+    estimate_p, estimate_d = _noise_estimate(positions, poses[:, 3:])
+    sigma_p = min(limits.position_noise, estimate_p)
+    sigma_d = min(limits.direction_noise, estimate_d)
+    if sigma_p < 1e-7:
+        sigma_p = 0.0
+    direction_scale = sigma_p / max(sigma_d, 1e-4) if sigma_p > 0 else 1.0
+    data = np.concatenate([positions, poses[:, 3:] * direction_scale], axis=1)  # (M, 6)
+    degree = min(5, count - 1)
+    factor = smoothing * count * 6.0 * sigma_p ** 2
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        try:
+            ((knots, coefficients, degree), _), _, ier, _ = splprep(
+                list(data.T), u=u_in, k=degree, s=factor, full_output=True, quiet=1)
+        except (ValueError, TypeError):
+            return None
+    if ier >= 10:
+        return None
+    spline = BSpline(knots, np.asarray(coefficients).T, degree)  # c: (n, 6)
+    first = spline.derivative(1)
+    second = spline.derivative(2) if degree >= 2 else None
+
+    grid = int(min(max(4 * count + 1, 257), 8193))
+    u = np.linspace(0.0, 1.0, grid)  # (G,)
+    values = spline(u)  # (G, 6)
+    d1 = first(u)  # (G, 6)
+    d2 = second(u) if second is not None else np.zeros_like(d1)  # (G, 6)
+    if not (np.all(np.isfinite(values)) and np.all(np.isfinite(d1)) and np.all(np.isfinite(d2))):
+        return None
+    tangent, speed_u = _unit_rows(d1[:, :3])  # (G, 3), (G,) |dp/du|
+    if speed_u.min() <= 1e-3 * speed_u.mean():
+        return None  # a cusp: the parameterisation stalls
+    # Arc length by the trapezoid rule with the Euler-Maclaurin end correction (4th order).
+    speed_du = np.einsum('ij,ij->i', tangent, d2[:, :3])  # (G,) d|dp/du|/du
+    h = np.diff(u)
+    pieces = 0.5 * h * (speed_u[1:] + speed_u[:-1]) + h * h / 12.0 * (speed_du[:-1] - speed_du[1:])
+    s = np.concatenate([[0.0], np.cumsum(pieces)])  # (G,)
+    if not np.all(np.diff(s) > 0):
+        return None
+    # d2p/ds2: the normal part of d2p/du2 over |dp/du|^2; d3p/ds3 by differentiating along s.
+    tangential = np.einsum('ij,ij->i', d2[:, :3], tangent)[:, None] * tangent
+    normal_accel = (d2[:, :3] - tangential) / speed_u[:, None] ** 2  # (G, 3)
+    curvature = np.linalg.norm(normal_accel, axis=1)
+    third = np.linalg.norm(np.gradient(normal_accel, s, axis=0), axis=1)
+    direction, direction_norm = _unit_rows(values[:, 3:] / direction_scale)  # (G, 3)
+    if direction_norm.min() < 0.2:
+        return None  # the direction spline collapses: no meaningful direction there
+    d_dir = d1[:, 3:] / direction_scale
+    dn_du = (d_dir - np.einsum('ij,ij->i', direction, d_dir)[:, None] * direction)
+    dn_ds = dn_du / (direction_norm * speed_u)[:, None]  # (G, 3) rad/m
+    turn = np.linalg.norm(dn_ds, axis=1)
+    turn_rate = np.linalg.norm(np.gradient(dn_ds, s, axis=0), axis=1)
+
+    u_of_s = CubicHermiteSpline(s, u, 1.0 / speed_u)
+    s_of_u = CubicHermiteSpline(u, s, speed_u)
+    # Input vertices to the dense curve (the corner-cutting direction of the deviation).
+    window = int(math.ceil(grid / count)) * 2 + 2
+    deviation = float(_polyline_distance(positions, u_in, values[:, :3], u, window).max())
+    return _Geometry(
+        spline=spline, first=first, second=second, direction_scale=direction_scale, u=u, s=s,
+        s_of_u=s_of_u, u_of_s=u_of_s, curvature=curvature, third=third, turn=turn,
+        turn_rate=turn_rate, spray_start=float(s_of_u(u_in[first_row])),
+        spray_end=float(s_of_u(u_in[last_row])), deviation=deviation)
+
+
+# --------------------------------------------------------------------------------------------
+# 1-D planning along s
+
+
+def _safe_ratio(numerator, denominator):
+    """Return ``numerator / denominator`` with ``inf`` where the denominator is ~0."""
+    out = np.full(np.shape(denominator), np.inf)
+    np.divide(numerator, denominator, out=out, where=denominator > 1e-12)
+    return out
+
+
+def _speed_caps(geometry, planning):
+    """Return the pointwise speed cap (m/s) on the dense grid, ``(G,)``."""
+    speed, accel, jerk, omega, alpha = planning
+    cap = np.full(len(geometry.s), speed)
+    cap = np.minimum(cap, np.sqrt(_safe_ratio(LATERAL_ACCELERATION_FRACTION * accel,
+                                              geometry.curvature)))
+    cap = np.minimum(cap, np.cbrt(_safe_ratio(GEOMETRIC_JERK_FRACTION * jerk, geometry.third)))
+    cap = np.minimum(cap, _safe_ratio(ANGULAR_VELOCITY_FRACTION * omega, geometry.turn))
+    cap = np.minimum(cap, np.sqrt(_safe_ratio(ANGULAR_ACCELERATION_FRACTION * alpha,
+                                              geometry.turn_rate)))
+    return np.maximum(cap, MIN_SPEED_FRACTION * speed)
+
+
+def _ladder_levels(cap, speed):
+    """Quantise caps (m/s) down to ladder indices: 0 = ``speed``, 1 = 0.985 speed, ..."""
+    ratio = np.minimum(cap / (SPEED_LADDER_TOP * speed), 1.0)
+    steps = np.ceil(np.log(ratio) / math.log(SPEED_STEP) - 1e-9)
+    levels = np.where(cap >= speed * (1 - 1e-12), 0, 1 + np.maximum(steps, 0)).astype(np.int64)
+    return levels
+
+
+def _ladder_speed(level, speed):
+    """Return the speed (m/s) of ladder index ``level``."""
+    if level == 0:
+        return speed
+    return SPEED_LADDER_TOP * speed * SPEED_STEP ** (level - 1) * (1 - 1e-12)
+
+
+def _zones(geometry, planning):
+    """Split the grid into zones of constant cap; return boundaries (Z+1,) and levels (Z,)."""
+    cap = _speed_caps(geometry, planning)
+    interval_cap = np.minimum(cap[:-1], cap[1:])  # (G-1,) conservative between grid points
+    levels = _ladder_levels(interval_cap, planning[0])
+    change = np.flatnonzero(np.diff(levels)) + 1
+    starts = np.concatenate([[0], change])  # interval index where each zone starts
+    zone_levels = levels[starts].tolist()
+    bounds = np.concatenate([starts, [len(levels)]]).tolist()  # grid indices (Z+1)
+    # Lower short zones that are faster than both neighbours into the faster neighbour.
+    speed = planning[0]
+    shortest = 0.5 * speed * speed / planning[1]
+    s = geometry.s
+    changed = True
+    while changed and len(zone_levels) > 2:
+        changed = False
+        for z in range(1, len(zone_levels) - 1):
+            if (s[bounds[z + 1]] - s[bounds[z]] < shortest
+                    and zone_levels[z] < zone_levels[z - 1]
+                    and zone_levels[z] < zone_levels[z + 1]):
+                zone_levels[z] = min(zone_levels[z - 1], zone_levels[z + 1])
+                changed = True
+        if changed:
+            merged_levels, merged_bounds = [zone_levels[0]], [bounds[0]]
+            for z in range(1, len(zone_levels)):
+                if zone_levels[z] != merged_levels[-1]:
+                    merged_levels.append(zone_levels[z])
+                    merged_bounds.append(bounds[z])
+            merged_bounds.append(bounds[-1])
+            zone_levels, bounds = merged_levels, merged_bounds
+    return np.asarray(bounds, dtype=np.int64), zone_levels
+
+
+def _reach(v_end, length, accel, jerk):
+    """
+    Largest start velocity from which ``v_end`` is reached within ``length`` (m).
+
+    Monotone jerk-limited change with zero acceleration at both ends: distance
+    ``(v0 + v1) / 2 * T`` with ``T = dv/a + a/j`` if ``dv >= a^2/j`` else ``2 sqrt(dv/j)``.
+    Symmetric in the two velocities, so it serves the forward pass too.
+    """
+    if length <= 0:
+        return v_end
+    # dv <= a^2/j: with x = sqrt(dv), x^3 + 2 v_end x - length sqrt(j) = 0 (one real root).
+    p, q = 2.0 * v_end, -length * math.sqrt(jerk)
+    root = math.sqrt(q * q / 4.0 + p ** 3 / 27.0)
+    x = math.cbrt(-q / 2.0 + root) + math.cbrt(-q / 2.0 - root)
+    for _ in range(2):  # polish (Cardano cancels digits when p dominates)
+        x -= (x ** 3 + p * x + q) / (3.0 * x * x + p)
+    if x * x <= accel * accel / jerk:
+        return v_end + x * x
+    # dv >= a^2/j: dv^2/a + dv (2 v_end/a + a/j) + 2 v_end a/j - 2 length = 0.
+    a2 = 1.0 / accel
+    b2 = 2.0 * v_end / accel + accel / jerk
+    c2 = 2.0 * v_end * accel / jerk - 2.0 * length
+    return v_end + (-b2 + math.sqrt(b2 * b2 - 4.0 * a2 * c2)) / (2.0 * a2)
+
+
+def _plan(geometry, planning):
+    """Plan ``s(t)``; return phase arrays (start time, s, v, a, jerk) and the duration."""
+    speed, accel, jerk, omega, alpha = planning
+    bounds, zone_levels = _zones(geometry, planning)
+    s = geometry.s
+    count = len(zone_levels)
+    caps, zone_accel, zone_jerk = [], [], []
+    # Maxima over each zone's grid points, both ends included: (Z,) each.
+    starts = bounds[:-1]
+    ends = bounds[1:]
+
+    def zone_max(values):
+        inner = np.maximum.reduceat(values, starts)
+        return np.maximum(inner, values[ends]).tolist()
+
+    kappas, thirds = zone_max(geometry.curvature), zone_max(geometry.third)
+    turns, turn_rates = zone_max(geometry.turn), zone_max(geometry.turn_rate)
+    for z in range(count):
+        cap = _ladder_speed(zone_levels[z], speed)
+        kappa, third, turn, turn_rate = kappas[z], thirds[z], turns[z], turn_rates[z]
+        lateral = kappa * cap * cap
+        a_z = math.sqrt(max(accel * accel - lateral * lateral, 0.0))
+        if turn > 1e-12:
+            a_z = min(a_z, (alpha - turn_rate * cap * cap) / turn)
+        remaining = jerk - third * cap ** 3
+        if kappa * cap > 1e-12:
+            a_z = min(a_z, remaining / (6.0 * kappa * cap))
+        a_z = max(a_z, 1e-3 * accel)
+        j_z = max(remaining - 3.0 * kappa * cap * a_z, 1e-3 * jerk)
+        caps.append(cap)
+        zone_accel.append(a_z)
+        zone_jerk.append(j_z)
+    lengths = [float(s[bounds[z + 1]] - s[bounds[z]]) for z in range(count)]
+    # Boundary velocities: below both zones' caps, reachable backwards and forwards.
+    w = [0.0] + [min(caps[z - 1], caps[z]) for z in range(1, count)] + [0.0]
+    margin = 1.0 - 1e-7
+    for z in range(count - 1, -1, -1):
+        w[z] = min(w[z], _reach(w[z + 1], lengths[z] * margin, zone_accel[z], zone_jerk[z]))
+    for z in range(count):
+        w[z + 1] = min(w[z + 1], _reach(w[z], lengths[z] * margin, zone_accel[z],
+                                        zone_jerk[z]))
+
+    otg = Ruckig(1)
+    request = InputParameter(1)
+    request.current_acceleration = [0.0]
+    request.target_acceleration = [0.0]
+    request.min_velocity = [0.0]
+    result = RuckigTrajectory(1)
+    phase_starts, positions, velocities, accelerations, jerks = [], [], [], [], []
+    clock = 0.0
+    for z in range(count):
+        request.current_position = [float(s[bounds[z]])]
+        request.current_velocity = [w[z]]
+        request.target_position = [float(s[bounds[z + 1]])]
+        request.target_velocity = [w[z + 1]]
+        request.max_velocity = [caps[z]]
+        request.max_acceleration = [zone_accel[z]]
+        request.max_jerk = [zone_jerk[z]]
+        try:
+            status = otg.calculate(request, result)
+        except RuckigError as error:
+            raise RetimeError(f'ruckig refused zone {z} of {count}: {error}') from None
+        if status not in (Result.Working, Result.Finished):
+            raise RetimeError(f'ruckig returned {status} for zone {z} of {count}')
+        profile = result.profiles[0][0]
+        pieces = []
+        brake = profile.brake
+        if brake.duration > 0:
+            pieces.append((brake.t, brake.p, brake.v, brake.a, brake.j))
+        pieces.append((profile.t, profile.p, profile.v, profile.a, profile.j))
+        for durations, p, v, a, j in pieces:
+            for phase, length in enumerate(durations):
+                if length <= 0:
+                    continue
+                phase_starts.append(clock)
+                positions.append(p[phase])
+                velocities.append(v[phase])
+                accelerations.append(a[phase])
+                jerks.append(j[phase])
+                clock += length
+    phases = (np.asarray(phase_starts), np.asarray(positions), np.asarray(velocities),
+              np.asarray(accelerations), np.asarray(jerks))
+    return phases, clock
+
+
+def _evaluate_phases(phases, duration, times):
+    """Return ``s``, ``ds/dt``, ``d2s/dt2`` at ``times`` (clamped to ``[0, duration]``)."""
+    starts, p0, v0, a0, j = phases
+    times = np.clip(times, 0.0, duration)
+    index = np.clip(np.searchsorted(starts, times, side='right') - 1, 0, len(starts) - 1)
+    tau = times - starts[index]
+    jerk = j[index]
+    s = p0[index] + tau * (v0[index] + tau * (a0[index] / 2.0 + tau * jerk / 6.0))
+    v = v0[index] + tau * (a0[index] + tau * jerk / 2.0)
+    a = a0[index] + tau * jerk
+    return s, v, a
+
+
+# --------------------------------------------------------------------------------------------
+# Mapping back to poses
+
+
+def _poses_at(geometry, s, ds, dds):
+    """Positions, directions, velocities, accelerations, angular velocities at arc lengths."""
+    u = np.clip(geometry.u_of_s(np.clip(s, 0.0, geometry.length)), 0.0, 1.0)  # (K,)
+    values = geometry.spline(u)  # (K, 6)
+    d1 = geometry.first(u)  # (K, 6)
+    d2 = geometry.second(u) if geometry.second is not None else np.zeros_like(d1)
+    p_u, p_uu = d1[:, :3], d2[:, :3]
+    speed_u = np.linalg.norm(p_u, axis=1)  # (K,)
+    u_s = 1.0 / speed_u
+    u_ss = -np.einsum('ij,ij->i', p_u, p_uu) * u_s ** 4
+    u_dot = u_s * ds
+    u_ddot = u_s * dds + u_ss * ds * ds
+    velocities = p_u * u_dot[:, None]
+    accelerations = p_u * u_ddot[:, None] + p_uu * (u_dot * u_dot)[:, None]
+    raw = values[:, 3:] / geometry.direction_scale
+    directions, norms = _unit_rows(raw)
+    d_raw = d1[:, 3:] / geometry.direction_scale
+    dn_du = (d_raw - np.einsum('ij,ij->i', directions, d_raw)[:, None] * directions)
+    dn_dt = dn_du * (u_dot / norms)[:, None]
+    angular_velocities = np.cross(directions, dn_dt)
+    return values[:, :3], directions, velocities, accelerations, angular_velocities
+
+
+def _finite_difference_maxima(positions, directions, angular_velocities, dt):
+    """Return sampled maxima (speed, accel, jerk, angular velocity, angular acceleration)."""
+    if len(positions) < 4:
+        positions = np.concatenate([positions, np.repeat(positions[-1:], 4, axis=0)])
+    d1 = np.diff(positions, axis=0)  # (K-1, 3)
+    d2 = np.diff(d1, axis=0)
+    d3 = np.diff(d2, axis=0)
+    speed = np.linalg.norm(d1, axis=1).max() / dt
+    accel = np.linalg.norm(d2, axis=1).max() / dt ** 2
+    jerk = np.linalg.norm(d3, axis=1).max() / dt ** 3
+    chord = np.linalg.norm(np.diff(directions, axis=0), axis=1)
+    omega = (2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0))).max(initial=0.0) / dt
+    alpha = np.linalg.norm(np.diff(angular_velocities, axis=0), axis=1).max(initial=0.0) / dt
+    return float(speed), float(accel), float(jerk), float(omega), float(alpha)
+
+
+# --------------------------------------------------------------------------------------------
+# Public entry point
+
+
+def retime_path(path, limits=None):
+    """
+    Retime ``path`` ``(T, 6)`` (deposition points in m + unit spray directions).
+
+    Returns a verified :class:`Trajectory` sampled every ``limits.control_period`` s, cruising
+    at exactly ``limits.spray_speed`` wherever the path allows, at rest at both ends. Raises
+    ``ValueError`` for bad input (fewer than 2 distinct poses, non-finite values, zero length,
+    zero or non-unit directions, directions flipping between consecutive poses) and
+    :class:`RetimeError` if no trajectory within the limits is found.
+    """
+    if limits is None:
+        limits = RetimeLimits()
+    if not isinstance(limits, RetimeLimits):
+        raise ValueError(f'limits must be a RetimeLimits, got {type(limits).__name__}')
+    poses, length = _validated_poses(path)
+    poses, first_row, last_row = _with_overtravel(poses, length, limits.overtravel)
+    limit_values = (limits.spray_speed, limits.max_acceleration, limits.max_jerk,
+                    limits.max_angular_velocity, limits.max_angular_acceleration)
+    dt = limits.control_period
+    failures = []
+    replans = 0
+    for smoothing in SMOOTHING_SCHEDULE:
+        geometry = _fit_geometry(poses, first_row, last_row, limits, smoothing)
+        if geometry is None:
+            failures.append(f'smoothing x{smoothing:g}: degenerate fit')
+            continue
+        if geometry.deviation > limits.max_deviation:
+            failures.append(f'smoothing x{smoothing:g}: deviation {geometry.deviation:.3g} m')
+            continue
+        planning = list(limit_values)
+        for _ in range(MAX_REPLANS + 1):
+            phases, duration = _plan(geometry, planning)
+            samples = int(math.ceil(duration / dt - 1e-9)) + 1
+            if samples > MAX_SAMPLES:
+                raise RetimeError(f'the trajectory would last {duration:.0f} s '
+                                  f'({samples} samples, more than {MAX_SAMPLES})')
+            times = np.arange(samples) * dt  # (K,)
+            s, ds, dds = _evaluate_phases(phases, duration, times)
+            positions, directions, velocities, accelerations, omegas = _poses_at(
+                geometry, s, ds, dds)
+            fd = _finite_difference_maxima(positions, directions, omegas, dt)
+            analytic = (np.linalg.norm(velocities, axis=1).max(),
+                        np.linalg.norm(accelerations, axis=1).max(), 0.0,
+                        np.linalg.norm(omegas, axis=1).max(), 0.0)
+            measured = [max(a, b) for a, b in zip(fd, analytic)]
+            finite = np.all(np.isfinite(positions)) and np.all(np.isfinite(measured))
+            ratios = [m / limit for m, limit in zip(measured, limit_values)]
+            if finite and max(ratios) <= 1.0 + VERIFY_TOLERANCE:
+                break
+            if not finite:
+                failures.append(f'smoothing x{smoothing:g}: non-finite samples')
+                break
+            replans += 1
+            for index, ratio in enumerate(ratios):
+                if ratio > 1.0 + VERIFY_TOLERANCE:
+                    planning[index] *= min(0.97, 0.97 / ratio)
+        else:
+            names = ('speed', 'acceleration', 'jerk', 'angular velocity', 'angular acceleration')
+            worst = int(np.argmax(ratios))
+            failures.append(f'smoothing x{smoothing:g}: {names[worst]} {measured[worst]:.4g} '
+                            f'over its limit {limit_values[worst]:.4g} after {MAX_REPLANS} '
+                            f'replans')
+            continue
+        if not finite:
+            continue
+        # Trajectory to input polyline (the samples), input vertices to the curve (the fit).
+        window = 2
+        u_samples = geometry.u_of_s(np.clip(s, 0.0, geometry.length))
+        chords = np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1)
+        u_in = np.concatenate([[0.0], np.cumsum(chords)]) / chords.sum()
+        sample_deviation = float(_polyline_distance(positions, u_samples, poses[:, :3], u_in,
+                                                    window).max())
+        deviation = max(sample_deviation, geometry.deviation)
+        if deviation > limits.max_deviation:
+            failures.append(f'smoothing x{smoothing:g}: sampled deviation {deviation:.3g} m')
+            continue
+        speed = np.linalg.norm(velocities, axis=1)
+        spraying = ((np.abs(speed - limits.spray_speed) <= SPRAY_SPEED_BAND * limits.spray_speed)
+                    & (s >= geometry.spray_start - 1e-9) & (s <= geometry.spray_end + 1e-9))
+
+        def evaluate(query, geometry=geometry, phases=phases, duration=duration):
+            flat = np.atleast_1d(query).ravel()
+            arc, rate, accel = _evaluate_phases(phases, duration, flat)
+            points, units = _poses_at(geometry, arc, rate, accel)[:2]
+            out = np.concatenate([points, units], axis=1)  # (Q, 6)
+            return out[0] if np.ndim(query) == 0 else out.reshape(np.shape(query) + (6,))
+
+        return Trajectory(
+            t=times, positions=positions, directions=directions, velocities=velocities,
+            accelerations=accelerations, angular_velocities=omegas, arc_length=s,
+            spraying=spraying, duration=float(duration), path_length=geometry.length,
+            max_speed=measured[0], max_acceleration=measured[1], max_jerk=measured[2],
+            max_angular_velocity=measured[3], max_angular_acceleration=measured[4],
+            max_deviation=deviation, limits=limits, replans=replans, _evaluate=evaluate)
+    raise RetimeError('no trajectory within the limits: ' + '; '.join(failures))
+
+
+__all__ = ['RetimeError', 'RetimeLimits', 'Trajectory', 'retime_path', 'SPRAY_SPEED_BAND']
