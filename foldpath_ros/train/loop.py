@@ -39,6 +39,8 @@ from .matcher import hungarian_match
 from .targets import build_targets, path_length
 
 S_SAMPLINGS = ('uniform', 'equispaced', 'noisy')
+# train-config fields that may change on resume without changing the results
+RESUME_FREE = ('workers', 'log_every', 'checkpoint_every', 'checkpoint_minutes')
 STATE_FORMAT = 'foldpath_ros.train_state/1'
 
 
@@ -89,8 +91,8 @@ class TrainConfig:
     # Streaming data (`--data stream`): categories, parts per "epoch", seed ranges.
     categories: tuple = ('cuboids', 'windows', 'shelves', 'containers')
     stream_epoch_size: int = 4096
-    stream_seed_start: int = 0
-    heldout_seed_start: int = 900_000_000
+    stream_seed_start: int = 10_000_000
+    heldout_seed_start: int = 500_000_000
 
     def __post_init__(self):
         """Validate every field; errors name the ``train.<field>``."""
@@ -250,12 +252,37 @@ class MapData:
         yield from loader
 
 
+class StreamWindow(torch.utils.data.IterableDataset):
+    """Items ``start .. start + count - 1`` of a ``StreamingParts`` stream, sharded.
+
+    Stream index ``i`` goes to shard ``i % S`` (``S = world * num_workers``, shard
+    ``rank * num_workers + worker``), the sharding ``StreamingParts`` itself uses; a
+    ``DataLoader`` with ``batch_size=None`` returns each rank's items in stream order, so the
+    union of the ranks' ``k``-th local batches is global batch ``k`` whatever the world size.
+    Starting at any ``start`` is what makes resuming mid-epoch exact.
+    """
+
+    def __init__(self, stream, start, count, rank, world):
+        """Wrap ``stream`` (anything with ``item(index)``)."""
+        super().__init__()
+        self.stream, self.start, self.count = stream, int(start), int(count)
+        self.rank, self.world = rank, world
+
+    def __iter__(self):
+        """Yield this shard's items in stream order."""
+        info = torch.utils.data.get_worker_info()
+        workers, worker = (1, 0) if info is None else (info.num_workers, info.id)
+        shards = self.world * workers
+        for index in range(self.rank * workers + worker, self.count, shards):
+            yield self.stream.item(self.start + index)
+
+
 class StreamData:
     """The streaming procedural dataset: a fresh part every sample, sharded by rank."""
 
-    def __init__(self, make_stream, config, rank, world):
-        """``make_stream(start, count, rank, world)`` returns an iterable of item dicts."""
-        self.make_stream = make_stream
+    def __init__(self, stream, config, rank, world):
+        """Feed from ``stream`` (``foldpath_ros.data.streaming.StreamingParts``)."""
+        self.stream = stream
         self.config = config
         self.rank, self.world = rank, world
         self.local_batch = config.batch_size // world
@@ -264,13 +291,19 @@ class StreamData:
             raise ValueError('train.stream_epoch_size must be at least one batch')
 
     def batches(self, epoch, skip):
-        """Yield local batches of ``epoch`` (parts never repeat across epochs)."""
+        """Yield the local item lists of ``epoch`` (parts never repeat across epochs)."""
+        from torch.utils.data import DataLoader
+
         per_epoch = self.steps_per_epoch * self.config.batch_size
         start = epoch * per_epoch + skip * self.config.batch_size
         count = (self.steps_per_epoch - skip) * self.config.batch_size
-        stream = iter(self.make_stream(start, count, self.rank, self.world))
+        window = StreamWindow(self.stream, start, count, self.rank, self.world)
+        loader = DataLoader(window, batch_size=None, collate_fn=_identity_collate,
+                            num_workers=self.config.workers,
+                            prefetch_factor=4 * self.local_batch if self.config.workers else None)
+        items = iter(loader)
         while True:
-            batch = list(itertools.islice(stream, self.local_batch))
+            batch = list(itertools.islice(items, self.local_batch))
             if len(batch) < self.local_batch:
                 return
             yield batch
@@ -361,7 +394,7 @@ class Trainer:
 
     def __init__(self, model_config, config, out_dir, train_data, heldout_items,
                  normalization_scale, categories, dist_info=None, resume=False,
-                 max_minutes=None, progress=True):
+                 max_minutes=None, progress=True, data_spec=None):
         """Build model, optimizer, schedule; restore the state when resuming."""
         from foldpath_ros.model.foldpath import FoldPath
 
@@ -375,6 +408,7 @@ class Trainer:
         self.dist = dist_info or Distributed()
         self.max_minutes = max_minutes
         self.progress = progress and self.dist.is_main
+        self.data_spec = data_spec
         if config.batch_size % self.dist.world:
             raise ValueError(f'train.batch_size ({config.batch_size}) must be divisible by the '
                              f'number of processes ({self.dist.world})')
@@ -417,7 +451,8 @@ class Trainer:
         document = {'model': model_config_to_dict(self.model_config),
                     'train': self.config.to_dict(),
                     'normalization_scale': self.normalization_scale,
-                    'categories': self.categories, 'world_size': self.dist.world}
+                    'categories': self.categories, 'world_size': self.dist.world,
+                    'data': self.data_spec}
         (self.out_dir / 'run_config.json').write_text(json.dumps(document, indent=2) + '\n')
 
     def _log(self, record):
@@ -473,9 +508,10 @@ class Trainer:
         if not isinstance(state, dict) or state.get('format') != STATE_FORMAT:
             raise ValueError(f'{state_path}: not a {STATE_FORMAT} file')
         run_config = json.loads((self.out_dir / 'run_config.json').read_text())
-        if run_config.get('train') != self.config.to_dict():
-            changed = sorted(k for k, v in self.config.to_dict().items()
-                             if run_config.get('train', {}).get(k) != v)
+        stored = run_config.get('train', {})
+        changed = sorted(k for k, v in self.config.to_dict().items()
+                         if k not in RESUME_FREE and stored.get(k) != v)
+        if changed:
             raise ValueError(f'--resume: training config differs from {self.out_dir}/'
                              f'run_config.json in {changed}; resume with the same settings')
         meta = json.loads(meta_path.read_text())
