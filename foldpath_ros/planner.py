@@ -65,7 +65,7 @@ class PlannerSettings:
     # Distance (m) from the deposition point back along the spray direction to the TCP.
     tcp_standoff: float = 0.0
     # Constant TCP speed (m/s) while spraying.
-    spray_speed: float = 0.25
+    spray_speed: float = 0.3
     # Cartesian acceleration limit (m/s^2) of the TCP.
     max_acceleration: float = 2.0
     # Cartesian jerk limit (m/s^3) of the TCP.
@@ -358,7 +358,8 @@ class Planner:
             confidences = confidences[0].float().cpu().numpy()  # (N,)
         clock.lap('network')
 
-        keep = np.flatnonzero(confidences >= settings.confidence_threshold)
+        finite = np.isfinite(poses).reshape(len(poses), -1).all(axis=1)  # (N,) head ran
+        keep = np.flatnonzero((confidences >= settings.confidence_threshold) & finite)
         keep = keep[np.argsort(-confidences[keep], kind='stable')][:settings.max_paths]
         candidates = []
         for query in keep:
@@ -369,19 +370,41 @@ class Planner:
             directions = directions / np.maximum(norms, 1e-12)  # (T, 3) unit
             candidates.append(np.concatenate([positions, directions], axis=1))  # (T, 6)
 
-        if candidates:
-            order = order_paths(candidates, home=settings.home)
-            indices = np.asarray(order.indices, dtype=np.int64)
-            flags = np.asarray(order.reversed, dtype=bool)
-            transit = float(order.transit_distance)
-        else:
-            indices, flags, transit = np.zeros(0, np.int64), np.zeros(0, bool), 0.0
-        ordered = [candidates[i][::-1].copy() if flip else candidates[i]
-                   for i, flip in zip(indices, flags)]
-        clock.lap('order')
-
-        trajectories = [retime_path(path, limits) for path in ordered]
+        # Order, then retime each path in its execution direction. A path no trajectory fits
+        # (RetimeError / ValueError) is dropped and the rest re-ordered; retimes are cached.
+        live = list(range(len(candidates)))
+        retimed, unretimed = {}, []
+        order_ms = 0.0
+        while True:
+            started = time.perf_counter()
+            if live:
+                order = order_paths([candidates[i] for i in live], home=settings.home)
+                indices = np.array([live[i] for i in order.indices], dtype=np.int64)
+                flags = np.asarray(order.reversed, dtype=bool)
+                transit = float(order.transit_distance)
+            else:
+                indices, flags, transit = np.zeros(0, np.int64), np.zeros(0, bool), 0.0
+            order_ms += (time.perf_counter() - started) * 1e3
+            failed = []
+            for index, flip in zip(indices, flags):
+                key = (int(index), bool(flip))
+                if key not in retimed:
+                    path = candidates[index][::-1].copy() if flip else candidates[index]
+                    try:
+                        retimed[key] = (path, retime_path(path, limits))
+                    except ValueError as error:  # RetimeError is a ValueError too
+                        retimed[key] = (path, None)
+                        unretimed.append(f'query {int(keep[index])}: {error}')
+                if retimed[key][1] is None:
+                    failed.append(int(index))
+            if not failed:
+                break
+            live = [i for i in live if i not in failed]
+        ordered = [retimed[(int(i), bool(f))][0] for i, f in zip(indices, flags)]
+        trajectories = [retimed[(int(i), bool(f))][1] for i, f in zip(indices, flags)]
         clock.lap('retime')
+        clock.timings['retime'] -= order_ms
+        clock.timings['order'] = order_ms
         cell_time = float(estimate_cell_time(ordered, trajectories, transit,
                                              limits)) if ordered else 0.0
         clock.lap('order')
@@ -404,4 +427,5 @@ class Planner:
             num_finite_points=num_finite,
             centre=centre,
             scale=scale,
+            extras={'unretimed_paths': unretimed} if unretimed else {},
         )
