@@ -17,3 +17,6 @@ except ImportError:  # pragma: no cover - torch is a hard requirement, but keep 
     torch = None
 if torch is not None:
     torch.set_num_threads(2)
+
+# Session fixture `tiny_checkpoint`: a random-weight checkpoint in the real format.
+from checkpoints import tiny_checkpoint  # noqa: E402, F401, I100
