@@ -27,8 +27,6 @@ from foldpath_ros.data.normalize import max_vertex_distance
 from foldpath_ros.data.normalize import Normalization
 from foldpath_ros.data.surface import sample_surface
 import numpy as np
-import torch
-from torch.utils.data import Dataset
 
 TRAJECTORY_FILE = 'trajectory.txt'
 TRAJECTORY_HEADER = 'X;Y;Z;A;B;C;strokeId'
@@ -350,12 +348,22 @@ def category_scale_statistics(root, category, write_cache=True):
         total += max_vertex_distance(vertices)
     if write_cache:
         try:
-            _write_text(cache, json.dumps({'count': len(names), 'sum_max_vertex_distance': total,
-                                           'mean_max_vertex_distance': total / len(names),
-                                           'split_sha1': digest, 'unit': 'metre'}, indent=1))
+            write_scale_statistics(root, category, names, total)
         except OSError:
             pass  # a read-only data set: just recompute next time
     return len(names), total
+
+
+def write_scale_statistics(root, category, train_names, sum_max_vertex_distance):
+    """Store a category's training-split scale statistics in ``train_scale.json``."""
+    if not train_names:
+        return
+    _write_text(Path(root) / category / SCALE_CACHE_FILE, json.dumps({
+        'count': len(train_names),
+        'sum_max_vertex_distance': float(sum_max_vertex_distance),
+        'mean_max_vertex_distance': float(sum_max_vertex_distance) / len(train_names),
+        'split_sha1': _split_digest(train_names),
+        'unit': 'metre'}, indent=1) + '\n')
 
 
 def dataset_scale_factor(root, categories):
@@ -380,9 +388,12 @@ def dataset_scale_factor(root, categories):
 # Torch data set
 
 
-class PaintNetDataset(Dataset):
+class PaintNetDataset:
     """
-    Torch ``Dataset`` over a PaintNet-format folder; items are the data-contract dicts.
+    Map-style torch data set over a PaintNet-format folder; items are the contract dicts.
+
+    (A plain class with ``__len__``/``__getitem__``, which is all ``DataLoader`` needs, so
+    reading the format does not import torch; :func:`collate_samples` does.)
 
     ``root``: the data set folder; ``categories``: a name or a list (samples are listed
     category by category, in split order); ``split``: 'train' or 'test'; ``num_points``:
@@ -483,6 +494,8 @@ def collate_samples(items):
     torch.float32 (K_i, 6); ``'category'``, ``'name'``, ``'centre'`` (np (3,)), ``'scale'``:
     lists of length B.
     """
+    import torch
+
     if not items:
         raise ValueError('cannot collate an empty batch')
     counts = {it['points'].shape for it in items}
