@@ -76,6 +76,8 @@ class PlannerSettings:
     max_angular_acceleration: float = 30.0
     # Sample period (s) of the retimed trajectories.
     control_period: float = 0.01
+    # Mean gun speed (m/s) between paths, for the cell-time estimate.
+    travel_speed: float = 0.5
     # Execution order starts from this point (m, the cloud's frame).
     home: tuple = (0.0, 0.0, 0.0)
     # Clouds whose points all lie within this radius (m) of their centroid are refused.
@@ -102,7 +104,8 @@ class PlannerSettings:
                 math.isfinite(standoff) and standoff >= 0):
             raise ValueError(f'tcp_standoff must be a finite number >= 0 m, got {standoff!r}')
         for name in ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
-                     'max_angular_acceleration', 'control_period', 'min_cloud_extent'):
+                     'max_angular_acceleration', 'control_period', 'travel_speed',
+                     'min_cloud_extent'):
             _check_positive(name, getattr(self, name))
         home = tuple(float(value) for value in self.home)
         if len(home) != 3 or not all(math.isfinite(value) for value in home):
@@ -405,8 +408,8 @@ class Planner:
         clock.lap('retime')
         clock.timings['retime'] -= order_ms
         clock.timings['order'] = order_ms
-        cell_time = float(estimate_cell_time(ordered, trajectories, transit,
-                                             limits)) if ordered else 0.0
+        cell_time = estimate_cell_time([trajectory.duration for trajectory in trajectories],
+                                       transit, settings.travel_speed)
         clock.lap('order')
 
         timings = dict(clock.timings)
