@@ -155,7 +155,7 @@ def test_invalid_parameters_are_refused(nodes):
 
 
 def test_replan_while_clouds_stream(nodes, part_points):
-    """replan answers (success) while clouds keep arriving; the newest cloud wins."""
+    """Replan answers (success) while clouds keep arriving; the newest cloud wins."""
     client = nodes['auto']
     results = []
     stamps = []
