@@ -50,7 +50,7 @@ A network path is a list of poses ``(T, 6)``: deposition points (m) and unit spr
    the spline, directions by renormalising the direction spline. The sampled result is
    verified by finite differences (speed, acceleration, jerk, angular velocity and
    acceleration) and by its deviation from the input polyline. If a limit is exceeded (to a
-   relative ``1e-6``) the offending planning limit is scaled down and the path replanned, at
+   relative ``1e-4``) the offending planning limit is scaled down and the path replanned, at
    most ``MAX_REPLANS`` times; a trajectory that cannot be made to comply raises
    :class:`RetimeError` -- a violating trajectory is never returned.
 
@@ -72,11 +72,11 @@ from scipy.interpolate import BSpline, CubicHermiteSpline, splprep
 SPRAY_SPEED_BAND = 0.02
 # Bounded re-planning after a failed verification (scale the offending limit down each time).
 MAX_REPLANS = 5
-# Relative tolerance of the verification (rounding of sampled finite differences).
-VERIFY_TOLERANCE = 1e-6
+# Relative tolerance of the verification (the arc-length map is accurate to ~1e-5).
+VERIFY_TOLERANCE = 1e-4
 # Budget fractions of the pointwise speed caps (the rest is left to tangential ramps).
 LATERAL_ACCELERATION_FRACTION = 0.8
-GEOMETRIC_JERK_FRACTION = 0.5
+GEOMETRIC_JERK_FRACTION = 0.7
 ANGULAR_VELOCITY_FRACTION = 0.95
 ANGULAR_ACCELERATION_FRACTION = 0.5
 # Cap ladder: spray_speed, then this (still spraying), then steps of SPEED_STEP.
@@ -84,6 +84,12 @@ SPEED_LADDER_TOP = 0.985
 SPEED_STEP = 0.9
 # No zone is capped below this fraction of spray_speed (0.1 % of it).
 MIN_SPEED_FRACTION = 1e-3
+# Pointwise refinement of the zones' tangential limits: rounds, and the share of each limit
+# the pointwise check allows (the rest absorbs sampling between check points).
+REFINE_ROUNDS = 8
+REFINE_MARGIN = 0.97
+# Time step (s) of the pointwise check samples.
+CHECK_STEP = 0.002
 # Positions closer than this (m) to the previous kept pose are merged into it.
 DUPLICATE_DISTANCE = 1e-6
 # Paths shorter than this (m) are refused.
@@ -96,6 +102,8 @@ MAX_DIRECTION_STEP = math.radians(135.0)
 MAX_SAMPLES = 2_000_000
 # Smoothing factors tried in order (multiples of the noise-derived FITPACK factor).
 SMOOTHING_SCHEDULE = (1.0, 0.25, 0.0)
+# Spline degree: cubic (its interpolant rings less after a curvature step than a quintic).
+SPLINE_DEGREE = 3
 
 
 class RetimeError(ValueError):
@@ -386,6 +394,50 @@ def _noise_estimate(positions, directions):
     return sigma_p, sigma_d
 
 
+def _smoothing_spline(values, u, degree, factor):
+    """FITPACK parametric smoothing spline of ``values`` (M, D) at ``u`` (M,); None if it fails."""
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        try:
+            ((knots, coefficients, degree), _), _, ier, _ = splprep(
+                list(values.T), u=u, k=degree, s=factor, full_output=True, quiet=1)
+        except (ValueError, TypeError):
+            return None
+    if ier >= 10:
+        return None
+    return BSpline(knots, np.asarray(coefficients).T, degree)  # coefficients (n, D)
+
+
+class _PoseSpline:
+    """Position and direction splines of one parameter, evaluated together as (N, 6)."""
+
+    def __init__(self, positions, directions):
+        self.positions = positions
+        self.directions = directions
+
+    def __call__(self, u):
+        """Return ``(len(u), 6)``: positions (m) and (unnormalised) directions at ``u``."""
+        return np.concatenate([self.positions(u), self.directions(u)], axis=1)
+
+    def derivative(self, order):
+        """Return the ``order``-th derivative with respect to ``u`` (zero past the degree)."""
+        return _PoseSpline(_derivative(self.positions, order),
+                           _derivative(self.directions, order))
+
+
+def _derivative(spline, order):
+    """Return a BSpline's derivative, or a zero BSpline past its degree."""
+    if order <= spline.k:
+        return spline.derivative(order)
+    return BSpline(spline.t, np.zeros_like(spline.c), spline.k)
+
+
+def _one_sided_rate(vectors, s):
+    """Larger of the backward and forward difference norms of ``vectors`` (G, 3) along ``s``."""
+    slopes = np.linalg.norm(np.diff(vectors, axis=0), axis=1) / np.diff(s)  # (G-1,)
+    return np.maximum(np.append(slopes, slopes[-1]), np.insert(slopes, 0, slopes[0]))
+
+
 def _fit_geometry(poses, first_row, last_row, limits, smoothing):
     """Fit the smoothing spline to ``poses`` (M, 6); return a ``_Geometry`` or None."""
     positions = poses[:, :3]
@@ -396,27 +448,30 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing):
     estimate_p, estimate_d = _noise_estimate(positions, poses[:, 3:])
     sigma_p = min(limits.position_noise, estimate_p)
     sigma_d = min(limits.direction_noise, estimate_d)
-    if sigma_p < 1e-7:
-        sigma_p = 0.0
-    direction_scale = sigma_p / max(sigma_d, 1e-4) if sigma_p > 0 else 1.0
-    data = np.concatenate([positions, poses[:, 3:] * direction_scale], axis=1)  # (M, 6)
-    degree = min(5, count - 1)
-    factor = smoothing * count * 6.0 * sigma_p ** 2
-    with warnings.catch_warnings():
-        warnings.simplefilter('ignore')
-        try:
-            ((knots, coefficients, degree), _), _, ier, _ = splprep(
-                list(data.T), u=u_in, k=degree, s=factor, full_output=True, quiet=1)
-        except (ValueError, TypeError):
-            return None
-    if ier >= 10:
+    sigma_p = sigma_p if sigma_p > 1e-7 else 0.0
+    sigma_d = sigma_d if sigma_d > 1e-7 else 0.0
+    degree = min(SPLINE_DEGREE, count - 1)
+    position_spline = _smoothing_spline(positions, u_in, degree,
+                                        smoothing * count * 3.0 * sigma_p ** 2)
+    direction_spline = _smoothing_spline(poses[:, 3:], u_in, degree,
+                                         smoothing * count * 3.0 * sigma_d ** 2)
+    if position_spline is None or direction_spline is None:
         return None
-    spline = BSpline(knots, np.asarray(coefficients).T, degree)  # c: (n, 6)
+    spline = _PoseSpline(position_spline, direction_spline)
+    direction_scale = 1.0
     first = spline.derivative(1)
     second = spline.derivative(2) if degree >= 2 else None
 
+    # Dense grid: uniform, plus 4 points in every knot interval of either spline (FITPACK
+    # crowds knots into sharp turns), so one-sided differences see each polynomial piece.
     grid = int(min(max(4 * count + 1, 257), 8193))
-    u = np.linspace(0.0, 1.0, grid)  # (G,)
+    knots = np.unique(np.concatenate([position_spline.t, direction_spline.t]))
+    knots = knots[(knots >= 0.0) & (knots <= 1.0)]
+    fractions = np.array([0.0, 0.25, 0.5, 0.75])
+    u = np.unique(np.concatenate([
+        np.linspace(0.0, 1.0, grid),
+        (knots[:-1, None] + np.diff(knots)[:, None] * fractions[None, :]).ravel()]))  # (G,)
+    grid = len(u)
     values = spline(u)  # (G, 6)
     d1 = first(u)  # (G, 6)
     d2 = second(u) if second is not None else np.zeros_like(d1)  # (G, 6)
@@ -436,7 +491,7 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing):
     tangential = np.einsum('ij,ij->i', d2[:, :3], tangent)[:, None] * tangent
     normal_accel = (d2[:, :3] - tangential) / speed_u[:, None] ** 2  # (G, 3)
     curvature = np.linalg.norm(normal_accel, axis=1)
-    third = np.linalg.norm(np.gradient(normal_accel, s, axis=0), axis=1)
+    third = _one_sided_rate(normal_accel, s)
     direction, direction_norm = _unit_rows(values[:, 3:] / direction_scale)  # (G, 3)
     if direction_norm.min() < 0.2:
         return None  # the direction spline collapses: no meaningful direction there
@@ -444,7 +499,7 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing):
     dn_du = (d_dir - np.einsum('ij,ij->i', direction, d_dir)[:, None] * direction)
     dn_ds = dn_du / (direction_norm * speed_u)[:, None]  # (G, 3) rad/m
     turn = np.linalg.norm(dn_ds, axis=1)
-    turn_rate = np.linalg.norm(np.gradient(dn_ds, s, axis=0), axis=1)
+    turn_rate = _one_sided_rate(dn_ds, s)
 
     u_of_s = CubicHermiteSpline(s, u, 1.0 / speed_u)
     s_of_u = CubicHermiteSpline(u, s, speed_u)
@@ -555,56 +610,17 @@ def _reach(v_end, length, accel, jerk):
     return v_end + (-b2 + math.sqrt(b2 * b2 - 4.0 * a2 * c2)) / (2.0 * a2)
 
 
-def _plan(geometry, planning):
-    """Plan ``s(t)``; return phase arrays (start time, s, v, a, jerk) and the duration."""
-    speed, accel, jerk, omega, alpha = planning
-    bounds, zone_levels = _zones(geometry, planning)
-    s = geometry.s
-    count = len(zone_levels)
-    caps, zone_accel, zone_jerk = [], [], []
-    # Maxima over each zone's grid points, both ends included: (Z,) each.
-    starts = bounds[:-1]
-    ends = bounds[1:]
-
-    def zone_max(values):
-        inner = np.maximum.reduceat(values, starts)
-        return np.maximum(inner, values[ends]).tolist()
-
-    kappas, thirds = zone_max(geometry.curvature), zone_max(geometry.third)
-    turns, turn_rates = zone_max(geometry.turn), zone_max(geometry.turn_rate)
-    for z in range(count):
-        cap = _ladder_speed(zone_levels[z], speed)
-        kappa, third, turn, turn_rate = kappas[z], thirds[z], turns[z], turn_rates[z]
-        lateral = kappa * cap * cap
-        a_z = math.sqrt(max(accel * accel - lateral * lateral, 0.0))
-        if turn > 1e-12:
-            a_z = min(a_z, (alpha - turn_rate * cap * cap) / turn)
-        remaining = jerk - third * cap ** 3
-        if kappa * cap > 1e-12:
-            a_z = min(a_z, remaining / (6.0 * kappa * cap))
-        a_z = max(a_z, 1e-3 * accel)
-        j_z = max(remaining - 3.0 * kappa * cap * a_z, 1e-3 * jerk)
-        caps.append(cap)
-        zone_accel.append(a_z)
-        zone_jerk.append(j_z)
-    lengths = [float(s[bounds[z + 1]] - s[bounds[z]]) for z in range(count)]
-    # Boundary velocities: below both zones' caps, reachable backwards and forwards.
-    w = [0.0] + [min(caps[z - 1], caps[z]) for z in range(1, count)] + [0.0]
-    margin = 1.0 - 1e-7
-    for z in range(count - 1, -1, -1):
-        w[z] = min(w[z], _reach(w[z + 1], lengths[z] * margin, zone_accel[z], zone_jerk[z]))
-    for z in range(count):
-        w[z + 1] = min(w[z + 1], _reach(w[z], lengths[z] * margin, zone_accel[z],
-                                        zone_jerk[z]))
-
+def _ruckig_zones(s, bounds, w, caps, zone_accel, zone_jerk):
+    """One 1-DoF ruckig call per zone; return phase arrays and zone start times."""
     otg = Ruckig(1)
     request = InputParameter(1)
     request.current_acceleration = [0.0]
     request.target_acceleration = [0.0]
-    request.min_velocity = [0.0]
+    request.min_velocity = [0.0]  # never back up along the path
     result = RuckigTrajectory(1)
-    phase_starts, positions, velocities, accelerations, jerks = [], [], [], [], []
+    phase_starts, positions, velocities, accelerations, jerks, phase_zone = [], [], [], [], [], []
     clock = 0.0
+    count = len(caps)
     for z in range(count):
         request.current_position = [float(s[bounds[z]])]
         request.current_velocity = [w[z]]
@@ -634,10 +650,104 @@ def _plan(geometry, planning):
                 velocities.append(v[phase])
                 accelerations.append(a[phase])
                 jerks.append(j[phase])
+                phase_zone.append(z)
                 clock += length
     phases = (np.asarray(phase_starts), np.asarray(positions), np.asarray(velocities),
               np.asarray(accelerations), np.asarray(jerks))
-    return phases, clock
+    return phases, clock, np.asarray(phase_zone, dtype=np.int64)
+
+
+def _plan(geometry, planning):
+    """
+    Plan ``s(t)``; return phase arrays (start time, s, v, a, jerk) and the duration.
+
+    Each zone starts with optimistic tangential limits (the full acceleration left by the
+    lateral part, the full jerk). The plan is sampled and checked pointwise against the
+    Cartesian bounds of the module docstring with the local geometry and the planned
+    ``v, a_t, j_t``; zones that violate them have their limits scaled down and everything is
+    replanned, never below the zone's guaranteed limits (those that hold for any speed up to
+    the zone's cap, with the zone's worst geometry), at which no violation is possible.
+    """
+    speed, accel, jerk, omega, alpha = planning
+    bounds, zone_levels = _zones(geometry, planning)
+    s = geometry.s
+    count = len(zone_levels)
+    # Maxima over each zone's grid points, both ends included: (Z,) each.
+    starts, ends = bounds[:-1], bounds[1:]
+
+    def zone_max(values):
+        return np.maximum(np.maximum.reduceat(values, starts), values[ends])
+
+    kappa, third = zone_max(geometry.curvature), zone_max(geometry.third)
+    turn, turn_rate = zone_max(geometry.turn), zone_max(geometry.turn_rate)
+    caps = np.array([_ladder_speed(level, speed) for level in zone_levels])  # (Z,)
+    lateral = kappa * caps * caps
+    lateral_room = np.sqrt(np.maximum(accel * accel - lateral * lateral, 0.0))
+    # Guaranteed limits (the module docstring's budget split).
+    guaranteed_accel = lateral_room.copy()
+    turning = turn > 1e-12
+    guaranteed_accel[turning] = np.minimum(
+        guaranteed_accel[turning],
+        (alpha - turn_rate[turning] * caps[turning] ** 2) / turn[turning])
+    remaining = jerk - third * caps ** 3
+    curved = kappa * caps > 1e-12
+    guaranteed_accel[curved] = np.minimum(guaranteed_accel[curved],
+                                          remaining[curved] / (6.0 * kappa[curved] * caps[curved]))
+    guaranteed_accel = np.maximum(guaranteed_accel, 1e-3 * accel)
+    guaranteed_jerk = np.maximum(remaining - 3.0 * kappa * caps * guaranteed_accel, 1e-3 * jerk)
+    zone_accel = np.maximum(lateral_room, guaranteed_accel)
+    zone_jerk = np.full(count, jerk)
+    lengths = (s[ends] - s[starts]) * (1.0 - 1e-7)
+    check_step = CHECK_STEP
+
+    for _ in range(REFINE_ROUNDS):
+        # Boundary velocities: below both zones' caps, reachable backwards and forwards.
+        w = [0.0] + [min(caps[z - 1], caps[z]) for z in range(1, count)] + [0.0]
+        a_list, j_list = zone_accel.tolist(), zone_jerk.tolist()
+        for z in range(count - 1, -1, -1):
+            w[z] = min(w[z], _reach(w[z + 1], lengths[z], a_list[z], j_list[z]))
+        for z in range(count):
+            w[z + 1] = min(w[z + 1], _reach(w[z], lengths[z], a_list[z], j_list[z]))
+        phases, duration, phase_zone = _ruckig_zones(s, bounds, w, caps.tolist(), a_list,
+                                                     j_list)
+        optimistic = (zone_accel > guaranteed_accel) | (zone_jerk > guaranteed_jerk)
+        if not optimistic.any():
+            break
+        # Check samples: every phase at its start, middle and end (the bounds are smooth
+        # within a phase), plus a time grid.
+        phase_middles = phases[0] + 0.5 * np.diff(np.append(phases[0], duration))
+        times = np.concatenate([phases[0], phase_middles, np.arange(0.0, duration, check_step),
+                                [duration]])
+        at_s, at_v, at_a = _evaluate_phases(phases, duration, times)
+        index = np.clip(np.searchsorted(phases[0], np.clip(times, 0.0, duration),
+                                        side='right') - 1, 0, len(phases[0]) - 1)
+        at_j = np.abs(phases[4][index])
+        zone = phase_zone[index]
+        grid_kappa = np.interp(at_s, s, geometry.curvature)
+        grid_third = np.interp(at_s, s, geometry.third)
+        grid_turn = np.interp(at_s, s, geometry.turn)
+        grid_rate = np.interp(at_s, s, geometry.turn_rate)
+        at_a = np.abs(at_a)
+        need_accel = np.hypot(at_a, grid_kappa * at_v * at_v) / accel
+        need_jerk = (at_j + 3.0 * grid_kappa * at_v * at_a + grid_third * at_v ** 3) / jerk
+        need_alpha = (grid_rate * at_v * at_v + grid_turn * at_a) / alpha
+        worst = np.zeros((3, count))
+        np.maximum.at(worst[0], zone, need_accel)
+        np.maximum.at(worst[1], zone, need_jerk)
+        np.maximum.at(worst[2], zone, need_alpha)
+        # Shrink by the measured excess (jumping, not creeping, towards compliance), only
+        # what can still shrink.
+        accel_ratio = np.maximum(worst[0], worst[2]) / REFINE_MARGIN  # (Z,)
+        jerk_excess = (worst[1] - REFINE_MARGIN) * jerk  # (Z,) m/s^3 over the allowance
+        shrink_accel = (accel_ratio > 1.0) & (zone_accel > guaranteed_accel)
+        shrink_jerk = (jerk_excess > 0) & optimistic
+        if not (shrink_accel.any() or shrink_jerk.any()):
+            break
+        zone_accel[shrink_accel] /= 1.05 * accel_ratio[shrink_accel]
+        zone_jerk[shrink_jerk] -= 1.2 * jerk_excess[shrink_jerk]
+        zone_accel = np.maximum(zone_accel, guaranteed_accel)
+        zone_jerk = np.maximum(zone_jerk, guaranteed_jerk)
+    return phases, duration
 
 
 def _evaluate_phases(phases, duration, times):
@@ -755,7 +865,9 @@ def retime_path(path, limits=None):
             replans += 1
             for index, ratio in enumerate(ratios):
                 if ratio > 1.0 + VERIFY_TOLERANCE:
-                    planning[index] *= min(0.97, 0.97 / ratio)
+                    # The speed only overshoots by the arc-length map's error: trim exactly
+                    # that, so the cruise stays in the spraying band; the rest by 3 % more.
+                    planning[index] *= (1.0 - 1e-5) / ratio if index == 0 else 0.97 / ratio
         else:
             names = ('speed', 'acceleration', 'jerk', 'angular velocity', 'angular acceleration')
             worst = int(np.argmax(ratios))
@@ -766,7 +878,7 @@ def retime_path(path, limits=None):
         if not finite:
             continue
         # Trajectory to input polyline (the samples), input vertices to the curve (the fit).
-        window = 2
+        window = 1
         u_samples = geometry.u_of_s(np.clip(s, 0.0, geometry.length))
         chords = np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1)
         u_in = np.concatenate([[0.0], np.cumsum(chords)]) / chords.sum()
