@@ -23,12 +23,36 @@ Bad input raises :class:`PlanInputError` (a ``ValueError``) saying what is wrong
 """
 from dataclasses import dataclass, field, fields, replace
 import math
+from pathlib import Path
 import time
 import uuid
 
 import numpy as np
 
 NOZZLE_AXES = ('+x', '-x', '+y', '-y', '+z', '-z')
+#: File name of the model shipped in ``models/`` (installed to ``share/foldpath_ros/models``).
+SHIPPED_MODEL = 'foldpath_small.safetensors'
+
+
+def shipped_model_path():
+    """
+    Return the path of the shipped model.
+
+    Looked up in the installed package share directory (ament index) first, then in the
+    source tree's ``models/``; the first existing file wins, else the first candidate.
+    """
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.append(Path(get_package_share_directory('foldpath_ros')) / 'models')
+    except Exception:  # noqa: B902 - not in an ament index (plain pip install) or no ament
+        pass
+    candidates.append(Path(__file__).resolve().parents[1] / 'models')
+    for folder in candidates:
+        if (folder / SHIPPED_MODEL).is_file():
+            return str(folder / SHIPPED_MODEL)
+    return str(candidates[0] / SHIPPED_MODEL)
 
 
 class PlanInputError(ValueError):

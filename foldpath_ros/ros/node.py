@@ -14,14 +14,14 @@ Run: ``ros2 run foldpath_ros planner --ros-args -p model_path:=X.safetensors`` (
 """
 from dataclasses import dataclass
 import math
-from pathlib import Path
 import sys
 import threading
 import time
 import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from foldpath_ros.planner import NOZZLE_AXES, PlanInputError, Planner, PlannerSettings
+from foldpath_ros.planner import (NOZZLE_AXES, PlanInputError, Planner, PlannerSettings,
+                                  shipped_model_path)
 from foldpath_ros.ros import messages
 from foldpath_ros.ros.cloud import CloudError, decode_cloud, MAX_CLOUD_POINTS
 from nav_msgs.msg import Path as PathMessage
@@ -39,7 +39,6 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-SHIPPED_MODEL = 'foldpath_small.safetensors'
 RELIABILITIES = ('best_effort', 'reliable')
 DEVICES_HELP = "'cpu', 'cuda', 'cuda:N' or 'auto'"
 
@@ -52,22 +51,6 @@ _SETTINGS_PARAMETERS = (
 
 class StartupError(RuntimeError):
     """The node cannot start: the model did not load (message names the path) or bad parameters."""
-
-
-def default_model_path():
-    """Return the shipped model: the package share directory's, else the source tree's."""
-    candidates = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        candidates.append(Path(get_package_share_directory('foldpath_ros')) / 'models')
-    except Exception:  # noqa: B902 - package not in the ament index (plain pip install)
-        pass
-    candidates.append(Path(__file__).resolve().parents[2] / 'models')
-    for folder in candidates:
-        if (folder / SHIPPED_MODEL).is_file():
-            return str(folder / SHIPPED_MODEL)
-    return str(candidates[0] / SHIPPED_MODEL)
 
 
 def valid_frame_id(frame_id):
@@ -177,7 +160,7 @@ class PlannerNode(Node):
     def _declare_and_load(self):
         """Declare model_path/device, load the model, then declare the rest with its sizes."""
         self._model_path = self.declare_parameter(
-            'model_path', default_model_path(),
+            'model_path', shipped_model_path(),
             _text('FoldPath checkpoint (X.safetensors with X.json beside it); default: the '
                   'shipped models/foldpath_small.safetensors', read_only=True)).value
         device = self.declare_parameter(
