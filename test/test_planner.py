@@ -1,0 +1,245 @@
+"""
+The planner core (no ROS): validation, normalisation, selection, ordering, retiming, CLI.
+
+A tiny random-weight checkpoint of the real architecture stands in for a trained model, so
+the tests check what the planner does around the network, through properties that hold for
+any weights: translation and scale equivariance of the metre mapping, selection by
+confidence, the ordering's transit distance recomputed from the returned paths.
+"""
+import json
+
+from checkpoints import TINY_MODEL, write_tiny_checkpoint
+from foldpath_ros import cli
+from foldpath_ros.data.parts import make_part
+from foldpath_ros.data.surface import sample_surface
+from foldpath_ros.model.checkpoint import CheckpointError
+from foldpath_ros.planner import Plan, PlanInputError, Planner, PlannerSettings
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope='module')
+def checkpoint(tmp_path_factory):
+    """Return a tiny checkpoint (scale 0.5 m)."""
+    return write_tiny_checkpoint(tmp_path_factory.mktemp('planner_ckpt'))
+
+
+@pytest.fixture(scope='module')
+def planner(checkpoint):
+    """Return a Planner on the tiny checkpoint with threshold 0 (every path)."""
+    return Planner.from_checkpoint(checkpoint,
+                                   settings=PlannerSettings(confidence_threshold=0.0))
+
+
+@pytest.fixture(scope='module')
+def part():
+    """Return a procedural shelf."""
+    return make_part('shelves', 2)
+
+
+@pytest.fixture(scope='module')
+def points(part):
+    """Return 3000 points sampled on the shelf's surface (metres)."""
+    return sample_surface(part.mesh.vertices, part.mesh.faces, 3000, np.random.default_rng(1))
+
+
+@pytest.fixture(scope='module')
+def plan(planner, points):
+    """Return the threshold-0 plan of the shelf."""
+    return planner.plan(points)
+
+
+@pytest.mark.parametrize('field,value,message', [
+    ('confidence_threshold', 1.5, 'confidence_threshold must lie in'),
+    ('confidence_threshold', -0.1, 'confidence_threshold must lie in'),
+    ('max_paths', 0, 'max_paths must be an integer'),
+    ('num_waypoints', 1, 'num_waypoints must be an integer'),
+    ('nozzle_axis', 'z', 'nozzle_axis must be one of'),
+    ('tcp_standoff', -0.1, 'tcp_standoff must be'),
+    ('spray_speed', -0.3, 'spray_speed must be a positive'),
+    ('spray_speed', float('nan'), 'spray_speed must be a positive'),
+    ('max_jerk', 0.0, 'max_jerk must be a positive'),
+    ('control_period', True, 'control_period must be a positive'),
+    ('home', (0.0, 1.0), 'home must be 3 finite'),
+])
+def test_settings_validation(field, value, message):
+    """Every bad setting raises ValueError naming the field."""
+    with pytest.raises(ValueError, match=message):
+        PlannerSettings(**{field: value})
+
+
+def test_settings_map_to_retime_limits():
+    """The retime limits carry the settings' values."""
+    limits = PlannerSettings(spray_speed=0.4, max_jerk=15.0, control_period=0.02)\
+        .retime_limits()
+    assert (limits.spray_speed, limits.max_jerk, limits.control_period) == (0.4, 15.0, 0.02)
+
+
+def test_prepare_points_validation(planner, points):
+    """Wrong shape, too few finite points and degenerate clouds are refused clearly."""
+    with pytest.raises(PlanInputError, match=r'shape \(M, 3\)'):
+        planner.prepare_points(points[:, :2])
+    with pytest.raises(PlanInputError, match='not a numeric array'):
+        planner.prepare_points([['a', 'b', 'c']])
+    dirty = points.copy()
+    dirty[::2] = np.nan
+    kept = planner.prepare_points(dirty)
+    np.testing.assert_array_equal(kept, points[1::2])
+    dirty[:2900] = np.inf
+    with pytest.raises(PlanInputError, match='50 finite points of 3000; the model needs at '
+                                            'least 256'):
+        planner.prepare_points(dirty)
+    with pytest.raises(PlanInputError, match='degenerate'):
+        planner.prepare_points(np.ones((1000, 3)))
+    with pytest.raises(PlanInputError):
+        planner.plan(np.ones((1000, 3)))
+
+
+def test_plan_structure(plan, checkpoint):
+    """Counts agree, confidences in [0, 1], poses finite with unit directions, timings."""
+    assert isinstance(plan, Plan)
+    count = plan.num_paths
+    assert 0 < count <= TINY_MODEL['num_queries']
+    assert len(plan.trajectories) == len(plan.confidences) == len(plan.query_indices) == count
+    assert len(set(plan.query_indices.tolist())) == count
+    assert ((plan.confidences >= 0) & (plan.confidences <= 1)).all()
+    for path in plan.paths:
+        assert path.shape == (TINY_MODEL['test_waypoints'], 6)
+        assert np.isfinite(path).all()
+        np.testing.assert_allclose(np.linalg.norm(path[:, 3:], axis=1), 1.0, atol=1e-9)
+    for stage in ('decode', 'normalise', 'fps', 'network', 'order', 'retime', 'total'):
+        assert plan.timings[stage] >= 0.0, stage
+    stages = sum(plan.timings[s] for s in ('decode', 'normalise', 'fps', 'network', 'order',
+                                           'retime'))
+    assert plan.timings['total'] >= stages - 1e-6
+    assert plan.scale == 0.5 and len(plan.plan_id) == 12
+
+
+def test_execution_order_and_transit(plan):
+    """Transit = home -> first start + each end -> next start, recomputed from the paths."""
+    home = np.zeros(3)
+    expected = np.linalg.norm(plan.paths[0][0, :3] - home)
+    for before, after in zip(plan.paths, plan.paths[1:]):
+        expected += np.linalg.norm(before[-1, :3] - after[0, :3])
+    assert plan.transit_distance == pytest.approx(expected, rel=1e-9)
+    durations = plan.durations()
+    assert plan.cell_time == pytest.approx(durations.sum() + expected / 0.5, rel=1e-9)
+
+
+def test_trajectories_follow_their_paths(plan):
+    """Each retimed trajectory starts/ends at its path's ends, within the retimer's limits."""
+    settings = plan.settings
+    for path, trajectory in zip(plan.paths, plan.trajectories):
+        assert np.linalg.norm(trajectory.positions[0] - path[0, :3]) < 5e-3
+        assert np.linalg.norm(trajectory.positions[-1] - path[-1, :3]) < 5e-3
+        assert trajectory.max_speed <= settings.spray_speed * (1 + 1e-6)
+        np.testing.assert_allclose(np.diff(trajectory.t), settings.control_period, atol=1e-9)
+
+
+def _by_query(plan):
+    return {int(q): path for q, path in zip(plan.query_indices, plan.paths)}
+
+
+def test_translation_equivariance(planner, points, plan):
+    """Shifting the cloud shifts every path by the same offset (centring on the centroid)."""
+    offset = np.array([2.0, -1.0, 0.5])
+    shifted = planner.plan(points + offset)
+    original, moved = _by_query(plan), _by_query(shifted)
+    common = set(original) & set(moved)
+    assert len(common) >= max(1, plan.num_paths - 1)
+    for query in common:
+        a, b = original[query], moved[query]
+        if not np.allclose(a[0, :3] + offset, b[0, :3], atol=1e-3):
+            b = b[::-1]  # the ordering may run it the other way round from elsewhere
+        np.testing.assert_allclose(b[:, :3], a[:, :3] + offset, atol=1e-4)
+        np.testing.assert_allclose(b[:, 3:], a[:, 3:], atol=1e-4)
+
+
+def test_scale_factor_maps_back_to_metres(tmp_path, points, plan):
+    """Same weights, scale 1.0 m and a cloud twice as big: paths twice as big."""
+    doubled_ckpt = write_tiny_checkpoint(tmp_path, name='doubled', scale=1.0)
+    doubled = Planner.from_checkpoint(doubled_ckpt, settings=plan.settings).plan(points * 2)
+    original, bigger = _by_query(plan), _by_query(doubled)
+    assert set(original) & set(bigger)
+    for query in set(original) & set(bigger):
+        a, b = original[query], bigger[query]
+        if not np.allclose(2 * a[0, :3], b[0, :3], atol=1e-3):
+            b = b[::-1]
+        np.testing.assert_allclose(b[:, :3], 2 * a[:, :3], atol=2e-4)
+
+
+def test_threshold_and_max_paths_select_by_confidence(planner, points, plan):
+    """max_paths keeps the most confident; a threshold keeps exactly those above it."""
+    values = np.sort(plan.confidences)[::-1]
+    top = planner.plan(points, plan.settings.replace(max_paths=2))
+    np.testing.assert_allclose(np.sort(top.confidences)[::-1], values[:2], atol=1e-6)
+    threshold = float(0.5 * (values[2] + values[3])) if len(values) > 3 else float(values[0])
+    above = planner.plan(points, plan.settings.replace(confidence_threshold=threshold))
+    assert above.num_paths == int((values >= threshold).sum())
+    assert (above.confidences >= threshold).all()
+    nothing = planner.plan(points, plan.settings.replace(confidence_threshold=1.0))
+    assert nothing.num_paths == 0 and nothing.transit_distance == 0.0
+
+
+def test_num_waypoints_setting(planner, points):
+    """num_waypoints changes T of every path."""
+    plan = planner.plan(points, planner.settings.replace(num_waypoints=20, max_paths=2))
+    assert {path.shape for path in plan.paths} == {(20, 6)}
+
+
+def test_large_cloud_is_thinned_deterministically(planner, points):
+    """Above max_fps_input the cloud is thinned with a seeded subset: same plan twice."""
+    settings = planner.settings.replace(max_fps_input=1000, max_paths=2)
+    first, second = planner.plan(points, settings), planner.plan(points, settings)
+    assert first.num_paths == second.num_paths
+    for a, b in zip(first.paths, second.paths):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_from_checkpoint_errors(tmp_path, checkpoint):
+    """Missing checkpoint names the path; unavailable CUDA and unknown devices refused."""
+    with pytest.raises(CheckpointError, match='missing.json'):
+        Planner.from_checkpoint(tmp_path / 'missing.safetensors')
+    with pytest.raises(ValueError, match="device must be 'cpu', 'cuda' or 'auto'"):
+        Planner.from_checkpoint(checkpoint, device='tpu')
+    import torch
+
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match='CUDA is not available'):
+            Planner.from_checkpoint(checkpoint, device='cuda')
+        assert Planner.from_checkpoint(checkpoint, device='auto').device == 'cpu'
+
+
+def test_plan_command_writes_json_and_png(tmp_path, checkpoint, part, points, capsys):
+    """`foldpath plan` on a mesh (.obj) and on a cloud (.npy) writes JSON, PNG and a table."""
+    mesh_path = tmp_path / 'part.obj'
+    part.mesh.export(mesh_path)
+    cloud_path = tmp_path / 'part.npy'
+    np.save(cloud_path, points)
+    for source in (mesh_path, cloud_path):
+        out, png = tmp_path / f'{source.stem}{source.suffix}.json', tmp_path / 'plan.png'
+        code = cli.main(['plan', '--checkpoint', str(checkpoint), '--input', str(source),
+                         '--out', str(out), '--png', str(png), '--threshold', '0.0',
+                         '--max-paths', '3'])
+        assert code == 0
+        document = json.loads(out.read_text())
+        assert document['num_paths'] == len(document['paths']) <= 3
+        first = document['paths'][0]
+        assert len(first['poses'][0]) == 6 and len(first['trajectory']['t']) > 1
+        assert png.stat().st_size > 10_000
+        assert 'confidence' in capsys.readouterr().out
+
+
+def test_plan_command_bad_inputs(tmp_path, checkpoint, capsys):
+    """Missing file, wrong array shape and unknown type: exit 1 with the file named."""
+    bad = tmp_path / 'flat.npy'
+    np.save(bad, np.zeros((10, 2)))
+    text = tmp_path / 'part.txt'
+    text.write_text('1 2 3\n')
+    for source, message in ((tmp_path / 'nope.obj', 'input not found'),
+                            (bad, 'expected a numeric (M, 3) array'),
+                            (text, "unsupported input type '.txt'")):
+        code = cli.main(['plan', '--checkpoint', str(checkpoint), '--input', str(source),
+                         '--out', str(tmp_path / 'x.json')])
+        error = capsys.readouterr().err
+        assert code == 1 and message in error and str(source) in error
