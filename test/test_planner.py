@@ -20,7 +20,7 @@ import pytest
 
 @pytest.fixture(scope='module')
 def checkpoint(tmp_path_factory):
-    """Return a tiny checkpoint (scale 0.5 m)."""
+    """Return the path of a tiny random-weight model (scale 0.5 m)."""
     return write_tiny_checkpoint(tmp_path_factory.mktemp('planner_ckpt'))
 
 
@@ -86,8 +86,8 @@ def test_prepare_points_validation(planner, points):
     kept = planner.prepare_points(dirty)
     np.testing.assert_array_equal(kept, points[1::2])
     dirty[:2900] = np.inf
-    with pytest.raises(PlanInputError, match='50 finite points of 3000; the model needs at '
-                                            'least 256'):
+    needs = '50 finite points of 3000; the model needs at least 256'
+    with pytest.raises(PlanInputError, match=needs):
         planner.prepare_points(dirty)
     with pytest.raises(PlanInputError, match='degenerate'):
         planner.prepare_points(np.ones((1000, 3)))
