@@ -36,3 +36,24 @@ def test_bad_normalisations_are_rejected():
         Normalization(np.zeros(2), 1.0)
     with pytest.raises(ValueError, match='points'):
         Normalization(np.zeros(3), 1.0).to_model(np.zeros((2, 4)))
+
+
+def test_surface_centroid_weights_by_area_not_by_vertex():
+    from foldpath_ros.data.normalize import centre_of
+
+    # A 1 x 1 square (2 triangles, 4 vertices) at x in [0, 1] and a 2 x 2 square at x in
+    # [10, 12], split into 8 triangles with 9 vertices: areas 1 and 4.
+    small = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]
+    big = [[10 + i, j, 0] for j in range(3) for i in range(3)]
+    vertices = np.array(small + big, dtype=float)
+    faces = [[0, 1, 2], [0, 2, 3]]
+    for j in range(2):
+        for i in range(2):
+            a = 4 + j * 3 + i
+            faces += [[a, a + 1, a + 4], [a, a + 4, a + 3]]
+    faces = np.array(faces)
+    expected = (np.array([0.5, 0.5, 0]) * 1 + np.array([11, 1, 0]) * 4) / 5
+    np.testing.assert_allclose(centre_of(vertices, faces, 'surface'), expected)
+    np.testing.assert_allclose(centre_of(vertices, faces, 'vertices'), vertices.mean(axis=0))
+    with pytest.raises(ValueError, match='centre must be one of'):
+        centre_of(vertices, faces, 'middle')

@@ -64,5 +64,20 @@ def test_bad_arguments_are_rejected():
     with pytest.raises(ValueError, match='calibration'):
         streaming.StreamingParts('cuboids', seed_start=streaming.CALIBRATION_SEED_START - 1,
                                  scale=1.0, length=10)
+    with pytest.raises(ValueError, match='calibration'):
+        streaming.StreamingParts('cuboids', seed_start=streaming.CALIBRATION_SEED_START + 5,
+                                 scale=1.0)
+    assert streaming.StreamingParts('cuboids', scale=1.0).length is None  # the defaults work
     with pytest.raises(ValueError, match='num_points'):
         streaming.StreamingParts('cuboids', num_points=0, scale=1.0)
+
+
+def test_surface_centre_option_matches_the_cloud_mean():
+    item = streaming.make_item('shelves', 4, 20000, 1.0, centre='surface')
+    # A uniform surface sample's mean is the surface centroid (to sampling noise) ...
+    assert np.abs(item['points'].mean(axis=0)).max() < 0.01
+    vertex_item = streaming.make_item('shelves', 4, 16, 1.0)
+    part = parts.make_part('shelves', 4)
+    np.testing.assert_allclose(vertex_item['centre'], part.mesh.vertices.mean(axis=0))
+    with pytest.raises(ValueError, match='centre'):
+        streaming.StreamingParts('cuboids', scale=1.0, centre='middle')

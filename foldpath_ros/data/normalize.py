@@ -16,6 +16,38 @@ def mesh_centre(vertices):
     return np.asarray(vertices, dtype=np.float64).mean(axis=0)
 
 
+def surface_centroid(vertices, faces):
+    """
+    Return the area-weighted centroid (3,) of a triangle mesh's surface, float64.
+
+    The expected centroid of a uniform surface sample: where a scanned cloud's own mean lies.
+    """
+    triangles = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]  # (F, 3, 3)
+    area = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0],
+                                         triangles[:, 2] - triangles[:, 0]), axis=1)  # (F,)
+    if not area.sum() > 0:
+        raise ValueError('cannot take the surface centroid of a mesh without area')
+    return (area[:, None] * triangles.mean(axis=1)).sum(axis=0) / area.sum()
+
+
+CENTRES = ('vertices', 'surface')
+
+
+def centre_of(vertices, faces, centre='vertices'):
+    """
+    Return a sample's normalisation centre (3,): the vertex mean or the surface centroid.
+
+    ``'vertices'`` is PaintNet's convention (the data contract's default); ``'surface'`` is
+    what a uniform cloud's own mean estimates, i.e. what a planner centring a scanned cloud on
+    its mean sees. The two differ on meshes whose vertices are not spread evenly by area.
+    """
+    if centre == 'vertices':
+        return mesh_centre(vertices)
+    if centre == 'surface':
+        return surface_centroid(vertices, faces)
+    raise ValueError(f'centre must be one of {CENTRES}, got {centre!r}')
+
+
 def max_vertex_distance(vertices):
     """Return the largest distance of a vertex (V, 3) from the vertices' mean, same unit."""
     vertices = np.asarray(vertices, dtype=np.float64)

@@ -23,6 +23,8 @@ import math
 import os
 from pathlib import Path
 
+from foldpath_ros.data.normalize import centre_of
+from foldpath_ros.data.normalize import CENTRES
 from foldpath_ros.data.normalize import max_vertex_distance
 from foldpath_ros.data.normalize import Normalization
 from foldpath_ros.data.surface import sample_surface
@@ -401,11 +403,13 @@ class PaintNetDataset:
     new cloud every epoch (call :meth:`set_epoch`), else one fixed cloud per sample.
     ``cache``: keep parsed meshes, paths (and fixed clouds) in memory. ``scale``: the
     normalisation factor in metres, default :func:`dataset_scale_factor` of the training
-    split (also for the test split). Clouds are seeded by (sample index, epoch): reproducible.
+    split (also for the test split). ``centre``: 'vertices' (the mesh vertex mean, PaintNet's
+    convention) or 'surface' (area-weighted surface centroid). Clouds are seeded by
+    (sample index, epoch): reproducible.
     """
 
     def __init__(self, root, categories, split='train', num_points=5120,
-                 resample_each_epoch=False, cache=True, scale=None):
+                 resample_each_epoch=False, cache=True, scale=None, centre='vertices'):
         """List the samples, check that their folders exist, and fix the scale."""
         self.root = Path(root)
         if not self.root.is_dir():
@@ -419,6 +423,9 @@ class PaintNetDataset:
         self.num_points = int(num_points)
         if self.num_points < 1:
             raise ValueError(f'num_points must be >= 1, got {num_points}')
+        if centre not in CENTRES:
+            raise ValueError(f'centre must be one of {CENTRES}, got {centre!r}')
+        self.centre = centre
         self.resample_each_epoch = bool(resample_each_epoch)
         self.cache = bool(cache)
         self.epoch = 0
@@ -467,7 +474,8 @@ class PaintNetDataset:
         index = index % len(self)
         category, name = self.samples[index]
         sample = self.sample(index)
-        norm = Normalization.for_mesh(sample.mesh.vertices, self.scale)
+        norm = Normalization(centre_of(sample.mesh.vertices, sample.mesh.faces, self.centre),
+                             self.scale)
         epoch = self.epoch if self.resample_each_epoch else 0
         points = self._clouds.get(index) if not self.resample_each_epoch else None
         if points is None:

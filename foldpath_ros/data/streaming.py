@@ -12,6 +12,8 @@ import functools
 
 from foldpath_ros.data import expert
 from foldpath_ros.data import parts
+from foldpath_ros.data.normalize import centre_of
+from foldpath_ros.data.normalize import CENTRES
 from foldpath_ros.data.normalize import Normalization
 from foldpath_ros.data.normalize import scale_factor
 from foldpath_ros.data.surface import sample_surface
@@ -57,16 +59,17 @@ def _check_categories(categories):
     return categories
 
 
-def make_item(category, seed, num_points, scale):
+def make_item(category, seed, num_points, scale, centre='vertices'):
     """
     Return the data-set item (the dict of the data contract) of one procedural part.
 
     The surface sample uses ``numpy.random.default_rng([category index, seed, 1])``, so the
-    item is a deterministic function of ``(category, seed, num_points, scale)``.
+    item is a deterministic function of its arguments. ``centre``: 'vertices' (the mesh
+    vertex mean, the data contract) or 'surface' (the area-weighted surface centroid).
     """
     part = parts.make_part(category, seed)
     mesh = part.mesh
-    norm = Normalization.for_mesh(mesh.vertices, scale)
+    norm = Normalization(centre_of(mesh.vertices, mesh.faces, centre), scale)
     rng = np.random.default_rng([parts.CATEGORIES.index(category), int(seed), 1])
     points = sample_surface(mesh.vertices, mesh.faces, num_points, rng)  # (P, 3) metres
     paths = [norm.to_model(p).astype(np.float32) for p in expert.expert_paths(part)]
@@ -90,10 +93,11 @@ class StreamingParts(IterableDataset):
     ``length``: number of items per pass over the data set (all ranks and workers together);
     ``None`` streams for ever. Stream index ``i`` goes to shard ``i % S`` with
     ``S = world_size * num_workers`` and shard ``rank * num_workers + worker_id``, so every
-    item is produced exactly once per pass.
+    item is produced exactly once per pass. ``centre``: see :func:`make_item`.
     """
 
-    def __init__(self, categories, seed_start=0, num_points=5120, scale=None, length=None):
+    def __init__(self, categories, seed_start=0, num_points=5120, scale=None, length=None,
+                 centre='vertices'):
         """Validate the arguments and fix the scale (computed once, here, if ``None``)."""
         super().__init__()
         self.categories = _check_categories(categories)
@@ -106,14 +110,19 @@ class StreamingParts(IterableDataset):
         if length is not None and int(length) < 0:
             raise ValueError(f'length must be >= 0 or None, got {length}')
         self.length = None if length is None else int(length)
-        last_seed = (None if self.length is None
+        # An endless stream is checked at its start only: from below the calibration seeds
+        # it would take ~1e9 parts per category to reach them.
+        last_seed = (self.seed_start if self.length is None
                      else self.seed_start + (self.length - 1) // len(self.categories))
         overlaps = (self.seed_start < CALIBRATION_SEED_START + CALIBRATION_COUNT
-                    and (last_seed is None or last_seed >= CALIBRATION_SEED_START))
+                    and last_seed >= CALIBRATION_SEED_START)
         if overlaps and (self.length is None or self.length > 0):
             raise ValueError(
                 f'seed range from {self.seed_start} overlaps the calibration seeds '
                 f'{CALIBRATION_SEED_START}..{CALIBRATION_SEED_START + CALIBRATION_COUNT - 1}')
+        if centre not in CENTRES:
+            raise ValueError(f'centre must be one of {CENTRES}, got {centre!r}')
+        self.centre = centre
         self.scale = float(procedural_scale_factor(self.categories) if scale is None else scale)
         if not np.isfinite(self.scale) or self.scale <= 0:
             raise ValueError(f'scale must be a positive number of metres, got {scale}')
@@ -128,7 +137,7 @@ class StreamingParts(IterableDataset):
         """Return item ``index`` of the stream (the same whichever shard produces it)."""
         c = len(self.categories)
         return make_item(self.categories[index % c], self.seed_start + index // c,
-                         self.num_points, self.scale)
+                         self.num_points, self.scale, self.centre)
 
     def _shard(self):
         info = get_worker_info()
