@@ -23,6 +23,7 @@ os.environ.setdefault('OMP_NUM_THREADS', '1')
 from foldpath_ros.data import expert  # noqa: E402
 from foldpath_ros.data import paintnet  # noqa: E402
 from foldpath_ros.data import parts  # noqa: E402
+from foldpath_ros.data.streaming import make_item  # noqa: E402
 from foldpath_ros.data.surface import sample_surface  # noqa: E402
 import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
@@ -84,6 +85,14 @@ def main():
                   f'{1e3 * generate / n:>11.2f} {1e3 * write / n:>8.2f} '
                   f'{t_trimesh / t_ours:>8.2f}x trimesh {rate / TARGET:>6.2f}x '
                   f'{n / wall:>14.1f}')
+    print('streaming items (StreamingParts: part + expert + 5120 points + normalise), CPU:')
+    for category in parts.CATEGORIES:
+        make_item(category, 0, 5120, 1.0)
+        start = time.process_time()
+        for s in range(200, 200 + args.samples):
+            make_item(category, s, 5120, 1.0)
+        rate = args.samples / (time.process_time() - start)
+        print(f'  {category:<11} {rate:>7.1f} items/s per core')
     print('columns: CPU ms per sample for the whole work, for part + expert alone, for the '
           'write-only baseline; our sampler vs trimesh (same meshes, x faster); the whole work '
           'against the target; wall-clock rate (lower when the machine is shared)')
