@@ -29,6 +29,7 @@ setup(
         'console_scripts': [
             'planner = foldpath_ros.ros.node:main',
             'foldpath = foldpath_ros.cli:main',
+            'demo_cell = foldpath_ros.ros.demo_cell:main',
         ],
     },
 )

@@ -312,6 +312,14 @@ class Planner:
             changes['input_points'] = int(self.config.num_points)
         return settings.replace(**changes) if changes else settings
 
+    def warm_up(self, settings=None):
+        """Plan a synthetic sphere of the training scale once (loads kernels and imports)."""
+        settings = self.resolved(settings)
+        rng = np.random.default_rng(0)
+        sphere = rng.normal(size=(2 * settings.input_points, 3))  # (2P, 3)
+        sphere *= self.normalization_scale / np.linalg.norm(sphere, axis=1, keepdims=True)
+        return self.plan(sphere, settings.replace(max_paths=1))
+
     def prepare_points(self, points, settings=None):
         """
         Return the finite rows of ``points`` as ``(M, 3)`` float64 metres, validated.

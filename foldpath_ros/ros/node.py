@@ -92,6 +92,7 @@ class _ReplanRequest:
     def __init__(self):
         self.done = threading.Event()
         self.result = None
+        self.requested_at = time.perf_counter()
 
     def finish(self, result):
         self.result = result
@@ -277,6 +278,7 @@ class PlannerNode(Node):
     # --------------------------------------------------------------------------- worker
     def _work(self):
         """Worker loop: ingest the newest cloud, plan it (auto_plan) or answer replans."""
+        self._warm_up()
         while True:
             with self._lock:
                 while (not self._stopping and self._pending_cloud is None
@@ -299,10 +301,20 @@ class PlannerNode(Node):
                     if not waiter.done.is_set():
                         waiter.finish(_Result(False, f'internal error: {error}'))
 
+    def _warm_up(self):
+        """Plan a synthetic sphere once so the first real cloud does not pay for warm-up."""
+        started = time.perf_counter()
+        try:
+            self.planner.warm_up(self._settings())
+        except Exception as error:  # noqa: B902 - a failed warm-up is reported, not fatal
+            self._log_error(f'warm-up plan failed: {error!r}')
+            return
+        self.get_logger().info(f'warm-up plan done in {(time.perf_counter() - started):.1f} s')
+
     def _serve(self, pending, waiters):
         accepted = False
         if pending is not None:
-            accepted = self._ingest(*pending)
+            accepted = self._ingest(pending[0])
         auto = bool(self.get_parameter('auto_plan').value)
         if not waiters and not (accepted and auto):
             self._publish_diagnostics()
@@ -313,7 +325,10 @@ class PlannerNode(Node):
                 reason += f' (last cloud rejected: {self._last_rejection})'
             result = _Result(False, reason)
         else:
-            result = self._plan_latest()
+            # Latency counts from the cloud's arrival (auto_plan) or the first replan request.
+            started = min([w.requested_at for w in waiters] + (
+                [pending[1]] if accepted and auto else []))
+            result = self._plan_latest(started)
         for waiter in waiters:
             waiter.finish(result)
         self._publish_diagnostics()
@@ -325,7 +340,7 @@ class PlannerNode(Node):
         self._status = (DiagnosticStatus.WARN, f'last cloud rejected: {reason}')
         self.get_logger().warning(f'cloud rejected ({kind}): {reason}')
 
-    def _ingest(self, msg, received_at):
+    def _ingest(self, msg):
         """Decode and validate ``msg``; keep it as the latest valid cloud. Return success."""
         start = time.perf_counter()
         override = self.get_parameter('frame_id').value
@@ -344,11 +359,11 @@ class PlannerNode(Node):
             self._reject('unusable points', str(error))
             return False
         decode_ms = (time.perf_counter() - start) * 1e3
-        self._latest = (points, msg.header, decode_ms, received_at)
+        self._latest = (points, msg.header, decode_ms)
         return True
 
-    def _plan_latest(self):
-        points, header, decode_ms, received_at = self._latest
+    def _plan_latest(self, started_at):
+        points, header, decode_ms = self._latest
         try:
             settings = self._settings()
         except ValueError as error:  # cannot happen: parameters are validated on set
@@ -366,13 +381,12 @@ class PlannerNode(Node):
         plan.timings['messages'] = (time.perf_counter() - start) * 1e3
         self._publish(bundle, out_header)
         plan.timings['publish'] = (time.perf_counter() - start) * 1e3 - plan.timings['messages']
-        latency = (time.perf_counter() - received_at) * 1e3
+        latency = (time.perf_counter() - started_at) * 1e3
         plan.extras['latency_ms'] = latency
         self._last_plan = plan
         self._stats['planned'] += 1
-        message = (f'plan {plan_id}: {plan.num_paths} paths, {latency:.0f} ms from cloud '
-                   f'arrival (network {plan.timings["network"]:.0f} ms, retime '
-                   f'{plan.timings["retime"]:.0f} ms)')
+        message = (f'plan {plan_id}: {plan.num_paths} paths in {latency:.0f} ms (network '
+                   f'{plan.timings["network"]:.0f} ms, retime {plan.timings["retime"]:.0f} ms)')
         self._status = (DiagnosticStatus.OK, message)
         self.get_logger().info(message)
         return _Result(True, message)
