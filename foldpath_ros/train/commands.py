@@ -1,4 +1,5 @@
-"""The ``foldpath train`` command: train FoldPath on a PaintNet-format folder or the stream.
+"""
+The ``foldpath train`` command: train FoldPath on a PaintNet-format folder or the stream.
 
 ::
 
@@ -14,7 +15,6 @@ cannot silently change its settings.
 """
 import json
 from pathlib import Path
-
 
 
 def register(subparsers):
@@ -33,6 +33,8 @@ def register(subparsers):
                         help='continue the run in RUN_DIR exactly where it stopped')
     parser.add_argument('--max-minutes', type=float, default=None,
                         help='stop with a checkpoint after this many minutes (resume later)')
+    parser.add_argument('--stop-at-step', type=int, default=None,
+                        help='stop with a checkpoint at this global step (resume later)')
     parser.add_argument('--epochs', type=int, help='override train.epochs')
     parser.add_argument('--max-steps', type=int, help='override train.max_steps')
     parser.add_argument('--batch-size', type=int, help='override train.batch_size (global)')
@@ -186,7 +188,7 @@ def run_train(args):
         trainer = Trainer(model_config, config, args.out, train_data, heldout, scale,
                           categories, dist_info=dist_info, resume=args.resume,
                           max_minutes=args.max_minutes, progress=not args.no_progress,
-                          data_spec=str(data))
+                          data_spec=str(data), stop_at_step=args.stop_at_step)
         summary = trainer.run()
     finally:
         if dist_info.initialised_here:
@@ -196,6 +198,6 @@ def run_train(args):
     if dist_info.is_main:
         print(f'train: stopped at step {summary["step"]} ({summary["reason"]}); best held-out '
               f'loss {summary["best_heldout"]:.4f}; run folder {args.out}')
-        if summary['reason'] in ('max_minutes', 'signal'):
+        if summary['reason'] in ('max_minutes', 'signal', 'stop_at_step'):
             print(f'train: continue with: foldpath train --out {args.out} --resume')
     return 0

@@ -29,6 +29,7 @@ import os
 from pathlib import Path
 import signal
 import time
+import zlib
 
 import numpy as np
 import torch
@@ -253,7 +254,8 @@ class MapData:
 
 
 class StreamWindow(torch.utils.data.IterableDataset):
-    """Items ``start .. start + count - 1`` of a ``StreamingParts`` stream, sharded.
+    """
+    Items ``start .. start + count - 1`` of a ``StreamingParts`` stream, sharded.
 
     Stream index ``i`` goes to shard ``i % S`` (``S = world * num_workers``, shard
     ``rank * num_workers + worker``), the sharding ``StreamingParts`` itself uses; a
@@ -394,7 +396,7 @@ class Trainer:
 
     def __init__(self, model_config, config, out_dir, train_data, heldout_items,
                  normalization_scale, categories, dist_info=None, resume=False,
-                 max_minutes=None, progress=True, data_spec=None):
+                 max_minutes=None, progress=True, data_spec=None, stop_at_step=None):
         """Build model, optimizer, schedule; restore the state when resuming."""
         from foldpath_ros.model.foldpath import FoldPath
 
@@ -409,6 +411,7 @@ class Trainer:
         self.max_minutes = max_minutes
         self.progress = progress and self.dist.is_main
         self.data_spec = data_spec
+        self.stop_at_step = stop_at_step
         if config.batch_size % self.dist.world:
             raise ValueError(f'train.batch_size ({config.batch_size}) must be divisible by the '
                              f'number of processes ({self.dist.world})')
@@ -542,12 +545,14 @@ class Trainer:
     # ------------------------------------------------------------------ one step
 
     def _prepare(self, items, step, augment):
-        """Return ``(batch, s)`` for local ``items`` at ``step`` (augmented when training)."""
+        """Return local ``items`` at ``step``, augmented when ``augment``."""
         if augment and self.config.augment.enabled:
+            # Seeded by the part's name, not its slot in this rank's batch, so the same global
+            # batch is augmented alike whatever the number of processes.
             items = [augment_item(item, self.config.augment,
-                                  np.random.default_rng([self.config.seed, step, self.dist.rank,
-                                                         index]))
-                     for index, item in enumerate(items)]
+                                  np.random.default_rng([self.config.seed, step,
+                                                         zlib.crc32(str(item['name']).encode())]))
+                     for item in items]
         return items
 
     def _losses(self, net, items, s, normalizer=None):
@@ -653,6 +658,8 @@ class Trainer:
     def _stop_requested(self):
         if getattr(self, '_signal_stop', False):
             return True
+        if self.stop_at_step is not None and self.step + 1 >= self.stop_at_step:
+            return True
         if self.max_minutes is not None and \
                 time.monotonic() - self._start_time > self.max_minutes * 60.0:
             return True
@@ -705,7 +712,8 @@ class Trainer:
                             reason = 'early_stop'
                     if self._stop_flag and reason == 'done':
                         reason = 'signal' if getattr(self, '_signal_stop', False) \
-                            else 'max_minutes'
+                            else 'stop_at_step' if self.stop_at_step is not None \
+                            and self.step >= self.stop_at_step else 'max_minutes'
                     due = self.step % self.config.checkpoint_every == 0 or (
                         self.config.checkpoint_minutes > 0 and time.monotonic()
                         - self._last_save_time > self.config.checkpoint_minutes * 60.0)

@@ -1,0 +1,180 @@
+"""Tests of the training loop: overfitting, exact resume, DDP equivalence, the CLI."""
+import json
+import os
+import socket
+
+from foldpath_ros.data.streaming import make_item
+from foldpath_ros.model.checkpoint import load_checkpoint
+from foldpath_ros.model.config import model_config_from_dict
+from foldpath_ros.train.loop import MapData, read_metrics, StreamData, TrainConfig, Trainer
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+TINY = {
+    'num_points': 128, 'num_queries': 4, 'width': 32, 'train_waypoints': 16,
+    'test_waypoints': 32,
+    'encoder': {'set_abstraction': [
+        {'num_centroids': 64, 'radius': 0.4, 'num_neighbours': 8, 'channels': [16, 32]},
+        {'num_centroids': 16, 'radius': 0.8, 'num_neighbours': 8, 'channels': [32, 32]}]},
+    'decoder': {'num_layers': 1, 'num_heads': 2, 'ffn_dim': 32},
+    'head': {'hidden_dim': 32, 'num_layers': 2, 'activation': 'relu'},
+}
+NO_AUGMENT = {'rotate_z': False, 'mirror_probability': 0.0, 'scale_range': (1.0, 1.0)}
+
+
+def box_sample():
+    """Return one synthetic item: a real box surface sample with two straight passes."""
+    mesh = trimesh.creation.box(extents=(1.0, 0.8, 0.6))
+    points = trimesh.sample.sample_surface(mesh, 128, seed=0)[0].astype(np.float32)
+    first = np.array([[0.5, -0.4, -0.2, -1, 0, 0], [0.5, 0.4, -0.2, -1, 0, 0],
+                      [0.5, 0.4, 0.2, -1, 0, 0]], np.float32)
+    second = np.array([[-0.5, -0.4, 0.0, 1, 0, 0], [-0.5, 0.4, 0.0, 1, 0, 0]], np.float32)
+    return {'points': points, 'paths': [first, second], 'category': 'cuboids', 'name': 'box',
+            'centre': np.zeros(3), 'scale': 1.0}
+
+
+def procedural_items(count, seed_start=5_000):
+    """Return ``count`` real procedural items (128 points) over all categories."""
+    categories = ('cuboids', 'windows', 'shelves', 'containers')
+    return [make_item(categories[i % 4], seed_start + i // 4, 128, 1.0) for i in range(count)]
+
+
+def trainer(out_dir, items, heldout=(), **overrides):
+    """Return a Trainer of the tiny model on a map dataset of ``items``."""
+    settings = {'batch_size': 2, 'epochs': 3, 'lr': 3e-3, 'workers': 0, 'log_every': 1,
+                'checkpoint_minutes': 0.0, 't_min': 8, 't_max': 24, 'heldout_size': 2}
+    extra = {key: overrides.pop(key) for key in ('resume', 'stop_at_step') if key in overrides}
+    settings.update(overrides)
+    config = TrainConfig(**settings)
+    return Trainer(model_config_from_dict(TINY), config, out_dir, MapData(items, config, 0, 1),
+                   list(heldout), 1.0, ['cuboids'], progress=False, **extra)
+
+
+def train_losses(run_dir):
+    """Return ``{step: loss terms}`` of a run's train records."""
+    return {r['step']: (r['loss'], r['position'], r['orientation'], r['conf'], r['T'])
+            for r in read_metrics(run_dir / 'metrics.jsonl') if r['kind'] == 'train'}
+
+
+@pytest.mark.slow
+def test_tiny_model_overfits_one_sample(tmp_path):
+    torch.manual_seed(0)
+    item = box_sample()
+    run = trainer(tmp_path, [item] * 2, [item], epochs=50, lr=1e-2, augment=NO_AUGMENT,
+                  waypoint_spacing_m=None, eval_every=50, log_every=1)
+    summary = run.run()
+    losses = [v[0] for _, v in sorted(train_losses(tmp_path).items())]
+    assert summary['reason'] == 'done' and len(losses) == 50
+    assert np.mean(losses[-5:]) < np.mean(losses[:3]) / 10.0
+    assert (tmp_path / 'loss_curve.png').stat().st_size > 1000
+    best = load_checkpoint(tmp_path / 'best')
+    assert best.metadata['step'] == 50 and best.categories == ('cuboids',)
+
+
+def test_resume_continues_the_same_loss_curve(tmp_path):
+    items = procedural_items(6)
+    heldout = procedural_items(2, seed_start=9_000)
+    full, split = tmp_path / 'full', tmp_path / 'split'
+    trainer(full, items, heldout, eval_every=2, s_sampling='uniform').run()
+    first = trainer(split, items, heldout, eval_every=2, s_sampling='uniform', stop_at_step=5)
+    assert first.run()['reason'] == 'stop_at_step'
+    assert max(train_losses(split)) == 5
+    with open(split / 'metrics.jsonl', 'a') as stream:  # a line written after the checkpoint
+        stream.write(json.dumps({'kind': 'train', 'step': 6, 'loss': -1.0}) + '\n')
+    second = trainer(split, items, heldout, eval_every=2, s_sampling='uniform', resume=True)
+    assert second.step == 5
+    assert second.run()['reason'] == 'done'
+    expected, got = train_losses(full), train_losses(split)
+    assert sorted(expected) == sorted(got) == list(range(1, 10))
+    for step in expected:
+        assert got[step] == pytest.approx(expected[step], rel=1e-6, abs=1e-7), step
+    weights_full = load_checkpoint(full / 'last').model.state_dict()
+    weights_split = load_checkpoint(split / 'last').model.state_dict()
+    for name, tensor in weights_full.items():
+        assert torch.allclose(tensor, weights_split[name], atol=1e-6), name
+
+
+def test_stream_resume_mid_epoch_and_workers(tmp_path):
+    from foldpath_ros.data.streaming import StreamingParts
+
+    stream = StreamingParts(('cuboids', 'shelves'), seed_start=20_000, num_points=128,
+                            scale=1.0, length=64)
+
+    def run(out, workers, **extra):
+        config = TrainConfig(batch_size=2, max_steps=6, stream_epoch_size=8, lr=1e-3,
+                             workers=workers, log_every=1, checkpoint_minutes=0.0, t_min=8,
+                             t_max=16, heldout_size=1, categories=('cuboids', 'shelves'))
+        return Trainer(model_config_from_dict(TINY), config, out,
+                       StreamData(stream, config, 0, 1), [], 1.0, ['cuboids', 'shelves'],
+                       progress=False, **extra).run()
+
+    run(tmp_path / 'full', 0)
+    run(tmp_path / 'split', 1, stop_at_step=3)  # a worker process, stopped mid-epoch
+    run(tmp_path / 'split', 0, resume=True)
+    expected, got = train_losses(tmp_path / 'full'), train_losses(tmp_path / 'split')
+    assert sorted(got) == list(range(1, 7))
+    for step in expected:
+        assert got[step] == pytest.approx(expected[step], rel=1e-6, abs=1e-7), step
+
+
+def test_bad_resume_and_config_are_refused(tmp_path):
+    items = procedural_items(4)
+    with pytest.raises(FileNotFoundError, match='train_state.pt'):
+        trainer(tmp_path / 'none', items, resume=True)
+    trainer(tmp_path / 'run', items, epochs=1).run()
+    with pytest.raises(ValueError, match='already holds a run'):
+        trainer(tmp_path / 'run', items, epochs=1)
+    with pytest.raises(ValueError, match=r"\['lr'\]"):
+        trainer(tmp_path / 'run', items, epochs=1, lr=1e-2, resume=True)
+    (tmp_path / 'run' / 'train_state.pt').write_bytes(b'not a torch file')
+    with pytest.raises(ValueError, match='train_state.pt'):
+        trainer(tmp_path / 'run', items, epochs=1, resume=True)
+    with pytest.raises(ValueError, match='s_sampling'):
+        TrainConfig(s_sampling='random')
+    with pytest.raises(ValueError, match='unknown field'):
+        TrainConfig.from_dict({'batchsize': 4})
+    with pytest.raises(ValueError, match='divisible'):
+        config = TrainConfig(batch_size=3)
+        Trainer(model_config_from_dict(TINY), config, tmp_path / 'x',
+                MapData(items, config, 0, 2), [], 1.0, ['cuboids'],
+                dist_info=__import__('foldpath_ros.train.loop', fromlist=['x']).Distributed(
+                    0, 2), progress=False)
+
+
+def _ddp_worker(rank, world, port, out_dir, items):
+    os.environ.update(MASTER_ADDR='127.0.0.1', MASTER_PORT=str(port), RANK=str(rank),
+                      WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    from foldpath_ros.train.loop import init_distributed
+
+    dist_info = init_distributed('cpu')
+    config = TrainConfig(batch_size=4, epochs=2, lr=3e-3, workers=0, log_every=1,
+                         checkpoint_minutes=0.0, t_min=8, t_max=24)
+    Trainer(model_config_from_dict(TINY), config, out_dir,
+            MapData(items, config, dist_info.rank, dist_info.world), [], 1.0, ['cuboids'],
+            dist_info=dist_info, progress=False).run()
+    torch.distributed.destroy_process_group()
+
+
+@pytest.mark.slow
+def test_two_process_gloo_matches_one_process(tmp_path):
+    items = procedural_items(8)
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        port = probe.getsockname()[1]
+    torch.multiprocessing.spawn(_ddp_worker, args=(2, port, tmp_path / 'ddp', items),
+                                nprocs=2, join=True)
+    config = TrainConfig(batch_size=4, epochs=2, lr=3e-3, workers=0, log_every=1,
+                         checkpoint_minutes=0.0, t_min=8, t_max=24)
+    Trainer(model_config_from_dict(TINY), config, tmp_path / 'one',
+            MapData(items, config, 0, 1), [], 1.0, ['cuboids'], progress=False).run()
+    expected, got = train_losses(tmp_path / 'one'), train_losses(tmp_path / 'ddp')
+    assert sorted(got) == sorted(expected) == [1, 2, 3, 4]
+    for step in expected:
+        assert got[step] == pytest.approx(expected[step], rel=1e-4, abs=1e-5), step
+    one = load_checkpoint(tmp_path / 'one' / 'last').model.state_dict()
+    ddp = load_checkpoint(tmp_path / 'ddp' / 'last').model.state_dict()
+    for name, tensor in one.items():
+        assert torch.allclose(tensor, ddp[name], atol=1e-4), name
