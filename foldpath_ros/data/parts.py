@@ -10,18 +10,21 @@ Besides the mesh, a :class:`Part` carries its :class:`Panel` list: the rectangul
 paint-shop programmer would raster, each with its own frame, in the order they are painted.
 
 Conventions shared by all categories: the gun works from outside the part; the painting side
-of windows and shelves (their front) faces -y; parts stand on the plane z = 0 and their
-bottom face (the one they rest on) is not painted and the gun never runs below it; windows
-hang from a conveyor, so their bottom edge is painted too.
+of windows and shelves (their front) faces -y; every part's lowest point is at z = 0.
+Cuboids, shelves and containers stand on the floor there: their bottom face is not painted
+and the gun never runs below it. Windows hang upright from a conveyor, so their bottom edge
+is painted too and strokes may overshoot below it.
 
 - ``cuboids``: one box, each side drawn in 0.2-1.5 m. Painted: top and the four walls
   (5 panels).
 - ``windows``: a frame of stiles, rails, 0-4 mullions and 0-3 transoms (0.6-1.8 m wide,
-  0.6-2.0 m tall, 5-10 cm deep), standing upright. Painted: the front face of every member
-  (front: -y), the back face of every member, the four outer edges (8-26 panels).
+  0.6-2.0 m tall, 5-10 cm deep), upright. Painted: the front face of every member
+  (front: -y), the back face of every member, the four outer edges (8-26 panels). The
+  reveals (the sides of the openings) are left to the overspray of the member strokes.
 - ``shelves``: an open cabinet (0.4-1.2 m wide, 0.5-2.0 m tall, 0.25-0.5 m deep) with
   1-4 inner boards, open at the front (-y). Painted: outer top, left, right and back; in every
-  compartment its ceiling, back wall, left and right walls and floor (13-29 panels).
+  compartment its ceiling, back wall, left and right walls and floor (13-29 panels). The
+  2 cm front edges of the boards are left to the overspray.
 - ``containers``: a large box (1.5-3.0 m long, 0.8-1.6 m wide, 0.8-1.8 m tall) whose walls
   are corrugated (smooth sine or rounded square wave, 1.5-4 cm amplitude) or, for the end
   walls, possibly flat. Painted: top and the four walls (5 panels).
