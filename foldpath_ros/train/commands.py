@@ -147,7 +147,8 @@ def _folder_data(root, config, model_config, dist_info):
                          'has a folder there')
     scale = paintnet.dataset_scale_factor(root, categories)
     train_set = paintnet.PaintNetDataset(root, categories, 'train',
-                                         num_points=model_config.num_points, scale=scale)
+                                         num_points=model_config.num_points, scale=scale,
+                                         resample_each_epoch=True)
     heldout = []
     if dist_info.is_main:
         test_set = paintnet.PaintNetDataset(root, categories, 'test',

@@ -245,6 +245,8 @@ class MapData:
         sampler = DistributedSampler(self.dataset, num_replicas=self.world, rank=self.rank,
                                      shuffle=True, seed=self.config.seed, drop_last=True)
         sampler.set_epoch(epoch)
+        if hasattr(self.dataset, 'set_epoch'):  # e.g. PaintNetDataset re-drawing its clouds
+            self.dataset.set_epoch(epoch)
         indices = list(sampler)[:self.steps_per_epoch * self.local_batch]
         indices = indices[skip * self.local_batch:]
         loader = DataLoader(self.dataset, batch_size=self.local_batch, sampler=indices,
