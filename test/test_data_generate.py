@@ -44,10 +44,13 @@ def test_gen_data_writes_the_paintnet_format_and_resumes(tmp_path):
     victim.rmdir()
     stale = out / 'shelves' / '.tmp-shelves_0000006-999'
     stale.mkdir()
+    damaged = out / 'containers' / 'containers_0000004'
+    (damaged / 'trajectory.txt').unlink()
     assert cli.main(argv) == 0
     assert kept.stat().st_mtime_ns == mtime
     assert (victim / 'trajectory.txt').read_bytes() == before
     assert not stale.exists()
+    assert len(paintnet.read_sample(damaged).paths) == 5
 
 
 def test_gen_data_with_workers_matches_serial(tmp_path):

@@ -40,9 +40,11 @@ def generate_sample(out, category, seed):
     the sample's term in the data set's normalisation factor.
     """
     final = sample_dir(out, category, seed)
+    mesh_file = final / f'{final.name}.obj'
     if final.is_dir():
-        vertices = paintnet.read_obj_vertices(final / f'{final.name}.obj') / paintnet.MM
-        return max_vertex_distance(vertices)
+        if mesh_file.is_file() and (final / paintnet.TRAJECTORY_FILE).is_file():
+            return max_vertex_distance(paintnet.read_obj_vertices(mesh_file) / paintnet.MM)
+        shutil.rmtree(final)  # a file was removed by hand: write the sample again
     part = parts.make_part(category, seed)
     paths = expert.expert_paths(part)
     tmp = final.with_name(f'{TMP_PREFIX}{final.name}-{os.getpid()}')
