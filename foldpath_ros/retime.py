@@ -4,14 +4,16 @@ Retiming of one spray path into a jerk-limited trajectory at constant spray spee
 A network path is a list of poses ``(T, 6)``: deposition points (m) and unit spray directions.
 :func:`retime_path` turns it into a trajectory sampled at the controller period:
 
-1. **Smooth.** One FITPACK smoothing spline (``scipy.interpolate.splprep``, quintic where
-   there are enough poses) over the positions and the scaled directions, parameterised by the
-   chord length of the input. The smoothing factor follows from the expected noise
-   (``RetimeLimits.position_noise``/``direction_noise``), no per-path search: an interpolating
-   spline would turn pose noise into curvature noise that pins the speed low. If the smoothed
-   curve strays more than ``max_deviation`` from the input polyline, or degenerates (a cusp,
-   a direction collapsing to zero), the fit is repeated with less smoothing, down to
-   interpolation.
+1. **Smooth.** FITPACK smoothing splines (``scipy.interpolate.splprep``, cubic) over the
+   positions and, separately, the directions, parameterised by the chord length of the input.
+   The smoothing factor follows from the noise level, no per-path search: the smaller of the
+   configured bound (``RetimeLimits.position_noise``/``direction_noise``) and a robust
+   estimate from the data (median distance of each pose from its neighbours' chord), so a
+   clean path is interpolated and a noisy one smoothed -- an interpolating spline would turn
+   pose noise into curvature noise that pins the speed low. If the smoothed curve strays more
+   than ``max_deviation`` from the input polyline, the deposition points it strays from are
+   reweighted and the fit repeated; the last attempt interpolates. A degenerate fit (a cusp,
+   a direction collapsing to zero) is refitted likewise.
 2. **Arc length and speed caps.** On a dense grid the curve is parameterised by arc length
    ``s``; with ``p(s)`` the curve, ``kappa = |p''|`` its curvature and ``n(s)`` the unit spray
    direction, a traversal with speed ``v = ds/dt`` and tangential acceleration
@@ -100,8 +102,9 @@ UNIT_TOLERANCE = 1e-3
 MAX_DIRECTION_STEP = math.radians(135.0)
 # Refuse trajectories with more samples than this (a path that would take hours).
 MAX_SAMPLES = 2_000_000
-# Smoothing factors tried in order (multiples of the noise-derived FITPACK factor).
-SMOOTHING_SCHEDULE = (1.0, 0.25, 0.0)
+# Spline fits tried: the noise-derived smoothing, reweighted where the fit strays too far
+# from the input, and finally interpolation.
+FIT_ATTEMPTS = 4
 # Spline degree: cubic (its interpolant rings less after a curvature step than a quintic).
 SPLINE_DEGREE = 3
 
@@ -361,6 +364,7 @@ class _Geometry:
     spray_start: float       # arc length (m) where the input path (no overtravel) starts
     spray_end: float
     deviation: float         # max distance (m) of input vertices to the dense curve
+    vertex_distances: np.ndarray  # (M,) distance (m) of each input vertex to the curve
 
     @property
     def length(self):
@@ -394,13 +398,13 @@ def _noise_estimate(positions, directions):
     return sigma_p, sigma_d
 
 
-def _smoothing_spline(values, u, degree, factor):
-    """FITPACK parametric smoothing spline of ``values`` (M, D) at ``u`` (M,); None if it fails."""
+def _smoothing_spline(values, u, degree, factor, weights=None):
+    """Fit a FITPACK smoothing spline to ``values`` (M, D) at ``u`` (M,); None on failure."""
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')
         try:
             ((knots, coefficients, degree), _), _, ier, _ = splprep(
-                list(values.T), u=u, k=degree, s=factor, full_output=True, quiet=1)
+                list(values.T), w=weights, u=u, k=degree, s=factor, full_output=True, quiet=1)
         except (ValueError, TypeError):
             return None
     if ier >= 10:
@@ -438,8 +442,13 @@ def _one_sided_rate(vectors, s):
     return np.maximum(np.append(slopes, slopes[-1]), np.insert(slopes, 0, slopes[0]))
 
 
-def _fit_geometry(poses, first_row, last_row, limits, smoothing):
-    """Fit the smoothing spline to ``poses`` (M, 6); return a ``_Geometry`` or None."""
+def _fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
+    """
+    Fit the smoothing splines to ``poses`` (M, 6); return a ``_Geometry`` or None.
+
+    ``smoothing`` scales the noise-derived FITPACK factors (0: interpolate); ``weights``
+    (M,) weigh the deposition points' residuals (larger: held closer).
+    """
     positions = poses[:, :3]
     count = len(poses)
     chords = np.linalg.norm(np.diff(positions, axis=0), axis=1)  # (M-1,)
@@ -452,7 +461,7 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing):
     sigma_d = sigma_d if sigma_d > 1e-7 else 0.0
     degree = min(SPLINE_DEGREE, count - 1)
     position_spline = _smoothing_spline(positions, u_in, degree,
-                                        smoothing * count * 3.0 * sigma_p ** 2)
+                                        smoothing * count * 3.0 * sigma_p ** 2, weights)
     direction_spline = _smoothing_spline(poses[:, 3:], u_in, degree,
                                          smoothing * count * 3.0 * sigma_d ** 2)
     if position_spline is None or direction_spline is None:
@@ -505,12 +514,13 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing):
     s_of_u = CubicHermiteSpline(u, s, speed_u)
     # Input vertices to the dense curve (the corner-cutting direction of the deviation).
     window = int(math.ceil(grid / count)) * 2 + 2
-    deviation = float(_polyline_distance(positions, u_in, values[:, :3], u, window).max())
+    vertex_distances = _polyline_distance(positions, u_in, values[:, :3], u, window)  # (M,)
     return _Geometry(
         spline=spline, first=first, second=second, direction_scale=direction_scale, u=u, s=s,
         s_of_u=s_of_u, u_of_s=u_of_s, curvature=curvature, third=third, turn=turn,
         turn_rate=turn_rate, spray_start=float(s_of_u(u_in[first_row])),
-        spray_end=float(s_of_u(u_in[last_row])), deviation=deviation)
+        spray_end=float(s_of_u(u_in[last_row])), deviation=float(vertex_distances.max()),
+        vertex_distances=vertex_distances)
 
 
 # --------------------------------------------------------------------------------------------
@@ -806,6 +816,12 @@ def _finite_difference_maxima(positions, directions, angular_velocities, dt):
     return float(speed), float(accel), float(jerk), float(omega), float(alpha)
 
 
+def _reweighted(weights, vertex_distances, allowance):
+    """Raise the weights of deposition points farther than half the allowance from the fit."""
+    excess = np.maximum(1.0, vertex_distances / (0.5 * allowance))
+    return weights * excess * excess
+
+
 # --------------------------------------------------------------------------------------------
 # Public entry point
 
@@ -831,13 +847,17 @@ def retime_path(path, limits=None):
     dt = limits.control_period
     failures = []
     replans = 0
-    for smoothing in SMOOTHING_SCHEDULE:
-        geometry = _fit_geometry(poses, first_row, last_row, limits, smoothing)
+    weights = np.ones(len(poses))
+    for attempt in range(FIT_ATTEMPTS):
+        smoothing = 1.0 if attempt < FIT_ATTEMPTS - 1 else 0.0
+        geometry = _fit_geometry(poses, first_row, last_row, limits, smoothing, weights)
         if geometry is None:
-            failures.append(f'smoothing x{smoothing:g}: degenerate fit')
+            failures.append(f'fit {attempt}: degenerate fit')
+            weights = weights * 4.0
             continue
         if geometry.deviation > limits.max_deviation:
-            failures.append(f'smoothing x{smoothing:g}: deviation {geometry.deviation:.3g} m')
+            failures.append(f'fit {attempt}: deviation {geometry.deviation:.3g} m')
+            weights = _reweighted(weights, geometry.vertex_distances, limits.max_deviation)
             continue
         planning = list(limit_values)
         for _ in range(MAX_REPLANS + 1):
@@ -860,7 +880,7 @@ def retime_path(path, limits=None):
             if finite and max(ratios) <= 1.0 + VERIFY_TOLERANCE:
                 break
             if not finite:
-                failures.append(f'smoothing x{smoothing:g}: non-finite samples')
+                failures.append(f'fit {attempt}: non-finite samples')
                 break
             replans += 1
             for index, ratio in enumerate(ratios):
@@ -871,7 +891,7 @@ def retime_path(path, limits=None):
         else:
             names = ('speed', 'acceleration', 'jerk', 'angular velocity', 'angular acceleration')
             worst = int(np.argmax(ratios))
-            failures.append(f'smoothing x{smoothing:g}: {names[worst]} {measured[worst]:.4g} '
+            failures.append(f'fit {attempt}: {names[worst]} {measured[worst]:.4g} '
                             f'over its limit {limit_values[worst]:.4g} after {MAX_REPLANS} '
                             f'replans')
             continue
@@ -886,7 +906,8 @@ def retime_path(path, limits=None):
                                                     window).max())
         deviation = max(sample_deviation, geometry.deviation)
         if deviation > limits.max_deviation:
-            failures.append(f'smoothing x{smoothing:g}: sampled deviation {deviation:.3g} m')
+            failures.append(f'fit {attempt}: sampled deviation {deviation:.3g} m')
+            weights = _reweighted(weights, geometry.vertex_distances, limits.max_deviation)
             continue
         speed = np.linalg.norm(velocities, axis=1)
         spraying = ((np.abs(speed - limits.spray_speed) <= SPRAY_SPEED_BAND * limits.spray_speed)
