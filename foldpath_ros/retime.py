@@ -88,7 +88,7 @@ SPEED_STEP = 0.9
 MIN_SPEED_FRACTION = 1e-3
 # Pointwise refinement of the zones' tangential limits: rounds, and the share of each limit
 # the pointwise check allows (the rest absorbs sampling between check points).
-REFINE_ROUNDS = 8
+REFINE_ROUNDS = 4
 REFINE_MARGIN = 0.97
 # Time step (s) of the pointwise check samples.
 CHECK_STEP = 0.002
@@ -318,9 +318,9 @@ def _segment_distances(points, starts, ends):
     length2 = np.einsum('...i,...i->...', edge, edge)
     offset = points - starts
     along = np.einsum('...i,...i->...', offset, edge) / np.maximum(length2, 1e-300)
-    along = np.clip(along, 0.0, 1.0)
-    closest = starts + along[..., None] * edge
-    return np.linalg.norm(points - closest, axis=-1)
+    np.clip(along, 0.0, 1.0, out=along)
+    gap = offset - along[..., None] * edge
+    return np.sqrt(np.einsum('...i,...i->...', gap, gap))
 
 
 def _polyline_distance(points, point_params, vertices, vertex_params, window):
@@ -337,6 +337,25 @@ def _polyline_distance(points, point_params, vertices, vertex_params, window):
     distances = _segment_distances(points[:, None, :], vertices[candidates],
                                    vertices[candidates + 1])  # (K, W)
     return distances.min(axis=1)
+
+
+def _curve_distance(spline, points, params):
+    """
+    Distance of ``points`` (M, 3) to the curve ``spline``, each near its parameter (M,).
+
+    Two Newton steps of the closest-point condition from ``params``; the result is the
+    distance to an actual curve point, so never below the true distance.
+    """
+    u = params.copy()
+    for _ in range(2):
+        gap = spline(u) - points  # (M, 3)
+        tangent = spline(u, 1)
+        curvature = spline(u, 2)
+        slope = np.einsum('ij,ij->i', tangent, tangent) + np.einsum('ij,ij->i', gap, curvature)
+        step = np.einsum('ij,ij->i', gap, tangent) / np.where(slope > 1e-12, slope, np.inf)
+        u = np.clip(u - step, 0.0, 1.0)
+    gap = spline(u) - points
+    return np.sqrt(np.einsum('ij,ij->i', gap, gap))
 
 
 def _unit_rows(vectors):
@@ -471,15 +490,17 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
     first = spline.derivative(1)
     second = spline.derivative(2) if degree >= 2 else None
 
-    # Dense grid: uniform, plus 4 points in every knot interval of either spline (FITPACK
-    # crowds knots into sharp turns), so one-sided differences see each polynomial piece.
-    grid = int(min(max(4 * count + 1, 257), 8193))
+    # Dense grid: every knot interval of either spline (FITPACK crowds knots into sharp
+    # turns) split into at least 4 pieces and pieces of at most 1 / (4 M), so that one-sided
+    # differences see each polynomial piece.
     knots = np.unique(np.concatenate([position_spline.t, direction_spline.t]))
-    knots = knots[(knots >= 0.0) & (knots <= 1.0)]
-    fractions = np.array([0.0, 0.25, 0.5, 0.75])
-    u = np.unique(np.concatenate([
-        np.linspace(0.0, 1.0, grid),
-        (knots[:-1, None] + np.diff(knots)[:, None] * fractions[None, :]).ravel()]))  # (G,)
+    knots = knots[(knots > 0.0) & (knots < 1.0)]
+    knots = np.concatenate([[0.0], knots, [1.0]])
+    widths = np.diff(knots)
+    pieces = np.maximum(4, np.ceil(widths * 4 * count)).astype(np.int64)  # (I,)
+    interval = np.repeat(np.arange(len(widths)), pieces)
+    offset = np.arange(len(interval)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+    u = np.append(knots[interval] + widths[interval] * offset / pieces[interval], 1.0)  # (G,)
     grid = len(u)
     values = spline(u)  # (G, 6)
     d1 = first(u)  # (G, 6)
@@ -513,8 +534,7 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
     u_of_s = CubicHermiteSpline(s, u, 1.0 / speed_u)
     s_of_u = CubicHermiteSpline(u, s, speed_u)
     # Input vertices to the dense curve (the corner-cutting direction of the deviation).
-    window = int(math.ceil(grid / count)) * 2 + 2
-    vertex_distances = _polyline_distance(positions, u_in, values[:, :3], u, window)  # (M,)
+    vertex_distances = _curve_distance(position_spline, positions, u_in)  # (M,)
     return _Geometry(
         spline=spline, first=first, second=second, direction_scale=direction_scale, u=u, s=s,
         s_of_u=s_of_u, u_of_s=u_of_s, curvature=curvature, third=third, turn=turn,
@@ -706,11 +726,11 @@ def _plan(geometry, planning):
     guaranteed_accel = np.maximum(guaranteed_accel, 1e-3 * accel)
     guaranteed_jerk = np.maximum(remaining - 3.0 * kappa * caps * guaranteed_accel, 1e-3 * jerk)
     zone_accel = np.maximum(lateral_room, guaranteed_accel)
-    zone_jerk = np.full(count, jerk)
+    zone_jerk = np.full(count, float(jerk))
     lengths = (s[ends] - s[starts]) * (1.0 - 1e-7)
     check_step = CHECK_STEP
 
-    for _ in range(REFINE_ROUNDS):
+    for refinement in range(REFINE_ROUNDS):
         # Boundary velocities: below both zones' caps, reachable backwards and forwards.
         w = [0.0] + [min(caps[z - 1], caps[z]) for z in range(1, count)] + [0.0]
         a_list, j_list = zone_accel.tolist(), zone_jerk.tolist()
@@ -753,8 +773,14 @@ def _plan(geometry, planning):
         shrink_jerk = (jerk_excess > 0) & optimistic
         if not (shrink_accel.any() or shrink_jerk.any()):
             break
+        if refinement >= REFINE_ROUNDS - 2:
+            # Last chance: zones still violating fall back to their guaranteed limits.
+            zone_accel[shrink_accel | shrink_jerk] = guaranteed_accel[shrink_accel | shrink_jerk]
+            zone_jerk[shrink_jerk] = guaranteed_jerk[shrink_jerk]
         zone_accel[shrink_accel] /= 1.05 * accel_ratio[shrink_accel]
         zone_jerk[shrink_jerk] -= 1.2 * jerk_excess[shrink_jerk]
+        # Jerk also grows with 3 kappa v a_t: trim the acceleration of curved zones too.
+        zone_accel[shrink_jerk & curved] *= 0.85
         zone_accel = np.maximum(zone_accel, guaranteed_accel)
         zone_jerk = np.maximum(zone_jerk, guaranteed_jerk)
     return phases, duration
