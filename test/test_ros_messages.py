@@ -8,11 +8,14 @@ right-handed orthonormal frames, no roll flip between consecutive poses).
 from builtin_interfaces.msg import Time
 from foldpath_ros.planner import Plan, PlannerSettings
 from foldpath_ros.retime import retime_path, RetimeLimits
-from foldpath_ros.ros import messages
+from foldpath_ros.ros import cdr, messages
+from nav_msgs.msg import Path
+from rclpy.serialization import deserialize_message
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from std_msgs.msg import Header
+from trajectory_msgs.msg import MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker
 
 
@@ -193,7 +196,12 @@ def test_confidences_markers_and_empty_slots():
     strips = [m for m in markers if m.ns == 'paths']
     arrows = [m for m in markers if m.ns == 'nozzle']
     assert [m.type for m in strips] == [Marker.LINE_STRIP] * 2
-    assert len(strips[1].points) == len(plan.paths[1])
+    assert len(strips[1].points) == len(plan.paths[1])  # 108 waypoints, under the cap
+    capped = messages.marker_array(plan, header, max_strip_points=50).markers[2:]
+    capped = [m for m in capped if m.ns == 'paths'][0]
+    assert len(capped.points) == 50  # evenly spread, ends included
+    np.testing.assert_allclose([capped.points[-1].x, capped.points[-1].y],
+                               plan.paths[1][-1, :2])
     assert strips[0].color.r < strips[1].color.r  # higher confidence is less red
     assert len({m.id for m in arrows}) == len(arrows) == 16
     for arrow in arrows:
@@ -204,3 +212,33 @@ def test_confidences_markers_and_empty_slots():
     assert not messages.empty_path(header).poses
     assert not messages.empty_trajectory(header).points
     assert messages.empty_path(header).header.frame_id == 'part'
+
+
+@pytest.mark.parametrize('frame', ['', 'a', 'ab', 'abc', 'abcd', 'abcde', 'robot_base_link'])
+def test_cdr_bytes_equal_the_object_messages(frame):
+    """The vectorised CDR writer deserialises (rclpy) to exactly the object-built messages."""
+    trajectory = retime_path(_raster(), RetimeLimits(control_period=0.02))
+    samples = messages.tool_samples(trajectory, 0.1)
+    header = Header(frame_id=frame, stamp=Time(sec=7, nanosec=999_999_990))
+    fields = ('t', 'positions', 'quaternions', 'velocities', 'accelerations',
+              'angular_velocities', 'angular_accelerations')
+    for count in (0, 1, 2, 3, len(samples.t)):
+        part = messages.ToolSamples(*[getattr(samples, name)[:count] for name in fields])
+        path = deserialize_message(cdr.serialize_path(part, header), Path)
+        assert path == messages.path_message(part, header), count
+        trajectory_msg = deserialize_message(cdr.serialize_trajectory(part, header),
+                                             MultiDOFJointTrajectory)
+        assert trajectory_msg == messages.trajectory_message(part, header), count
+    assert len(path.poses) == len(samples.t) > 50
+
+
+def test_serialized_plan_messages_match():
+    """plan_messages(serialized=True) gives the bytes of the object messages."""
+    plan = _plan([_straight(), _raster()], standoff=0.05)
+    header = Header(frame_id='part', stamp=Time(sec=1, nanosec=5))
+    objects = messages.plan_messages(plan, header)
+    raw = messages.plan_messages(plan, header, serialized=True)
+    for k in range(2):
+        assert deserialize_message(raw.paths[k], Path) == objects.paths[k]
+        assert deserialize_message(raw.trajectories[k], MultiDOFJointTrajectory) == \
+            objects.trajectories[k]

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 from builtin_interfaces.msg import Duration, Time
 from foldpath_ros.planner import NOZZLE_AXES
+from foldpath_ros.ros import cdr
 from geometry_msgs.msg import Point, PoseStamped, Quaternion, Transform, Twist, Vector3
 from nav_msgs.msg import Path
 import numpy as np
@@ -258,13 +259,14 @@ def confidence_colour(confidence):
 
 
 def marker_array(plan, header, arrows_per_path=8, arrow_length=0.05, line_width=0.005,
-                 tcp_standoff=0.0):
+                 tcp_standoff=0.0, max_strip_points=128):
     """
     Return a ``MarkerArray``: DELETEALL, then per path a LINE_STRIP and nozzle ARROWs.
 
-    Line strips (namespace ``paths``, id k) run through the deposition points coloured by
-    confidence; arrows (namespace ``nozzle``) point along the spray direction and end at the
-    deposition point (starting at the TCP when ``tcp_standoff`` is larger than their length).
+    Line strips (namespace ``paths``, id k) run through the deposition points (at most
+    ``max_strip_points``, evenly spread, ends included) coloured by confidence; arrows
+    (namespace ``nozzle``) point along the spray direction and end at the deposition point
+    (starting at the TCP when ``tcp_standoff`` is larger than their length).
     """
     header = copy_header(header)
     markers = [Marker(header=header, action=Marker.DELETEALL)]
@@ -276,7 +278,10 @@ def marker_array(plan, header, arrows_per_path=8, arrow_length=0.05, line_width=
         strip.pose.orientation.w = 1.0
         strip.scale.x = float(line_width)
         strip.color = colour
-        strip.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in path[:, :3]]
+        rows = np.unique(np.linspace(0, len(path) - 1, min(len(path), max_strip_points))
+                         .round().astype(int))
+        strip.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                        for p in path[rows, :3].tolist()]
         markers.append(strip)
         length = max(float(arrow_length), float(tcp_standoff))
         count = max(1, min(int(arrows_per_path), len(path)))
@@ -299,26 +304,30 @@ def marker_array(plan, header, arrows_per_path=8, arrow_length=0.05, line_width=
 class PlanMessages:
     """Every message of one plan, ready to publish together."""
 
-    paths: list           # nav_msgs/Path per path, execution order
-    trajectories: list    # trajectory_msgs/MultiDOFJointTrajectory per path
+    paths: list           # nav_msgs/Path per path, execution order (or its CDR bytes)
+    trajectories: list    # trajectory_msgs/MultiDOFJointTrajectory per path (or bytes)
     confidences: Float32MultiArray
     markers: MarkerArray
 
 
-def plan_messages(plan, header, tcp_standoff=None, nozzle_axis=None):
+def plan_messages(plan, header, tcp_standoff=None, nozzle_axis=None, serialized=False):
     """
     Return :class:`PlanMessages` for ``plan`` with ``header`` (stamp and frame) on each.
 
-    ``tcp_standoff`` and ``nozzle_axis`` default to the plan's settings.
+    ``tcp_standoff`` and ``nozzle_axis`` default to the plan's settings. With ``serialized``
+    the paths and trajectories are CDR bytes (``foldpath_ros.ros.cdr``, identical on the
+    wire, ~100x faster to build), ready for ``Publisher.publish``.
     """
     settings = plan.settings
     standoff = settings.tcp_standoff if tcp_standoff is None else float(tcp_standoff)
     axis = settings.nozzle_axis if nozzle_axis is None else nozzle_axis
+    to_path = cdr.serialize_path if serialized else path_message
+    to_trajectory = cdr.serialize_trajectory if serialized else trajectory_message
     paths, trajectories = [], []
     for trajectory in plan.trajectories:
         samples = tool_samples(trajectory, standoff, axis)
-        paths.append(path_message(samples, header))
-        trajectories.append(trajectory_message(samples, header))
+        paths.append(to_path(samples, header))
+        trajectories.append(to_trajectory(samples, header))
     return PlanMessages(paths=paths, trajectories=trajectories,
                         confidences=confidences_message(plan.confidences),
                         markers=marker_array(plan, header, tcp_standoff=standoff))

@@ -377,7 +377,7 @@ class PlannerNode(Node):
         override = self.get_parameter('frame_id').value
         out_header = messages.copy_header(header, override or None)
         start = time.perf_counter()
-        bundle = messages.plan_messages(plan, out_header)
+        bundle = messages.plan_messages(plan, out_header, serialized=True)
         plan.timings['messages'] = (time.perf_counter() - start) * 1e3
         self._publish(bundle, out_header)
         plan.timings['publish'] = (time.perf_counter() - start) * 1e3 - plan.timings['messages']
