@@ -49,7 +49,9 @@ def line_film(y, speed=SPEED):
 def test_single_pass_matches_the_closed_form():
     mesh = cov.PaintMesh(plate(), MODEL.max_face_edge)
     film = cov.simulate_thickness(mesh, [straight_pass(0.0)], MODEL)
-    expected = line_film(mesh.centroids[:, 1])
+    # each face carries the film of its deposition cell, computed at the cell's largest face
+    simulated_at = mesh.cell_centroids[mesh.face_cell]
+    expected = line_film(simulated_at[:, 1])
     peak = line_film(0.0)
     assert np.max(np.abs(film - expected)) < 0.02 * peak
     assert film.max() == pytest.approx(peak, rel=0.03)
@@ -75,9 +77,9 @@ def test_film_falls_with_inverse_square_of_distance():
     far_film = cov.simulate_thickness(mesh, [far], MODEL)
     assert near_film[centre] == pytest.approx(MODEL.peak_rate, rel=1e-3)
     assert far_film[centre] == pytest.approx(MODEL.peak_rate / 4, rel=1e-3)
-    # the cone widens: the far footprint reaches twice as far
-    reach = np.max(np.linalg.norm(mesh.centroids[far_film > 0, :2], axis=1))
-    assert 0.14 < reach <= 0.1 * np.sqrt(2) + 1e-9  # the whole 0.2 m plate, corners included
+    # the cone widens: the far footprint (radius 2 R = 0.15 m) covers the whole 0.2 m plate,
+    # corners included, the near one (radius R) only a disc
+    assert np.all(far_film > 0)
     assert np.max(np.linalg.norm(mesh.centroids[near_film > 0, :2], axis=1)) < R + 0.005
 
 

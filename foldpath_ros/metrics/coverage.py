@@ -35,12 +35,14 @@ Spray model (constants in :class:`SprayModel`; every one with its source)
     footprint widens linearly with distance, the film falls with the inverse square of the
     distance and with the cosine of the incidence angle (the projected area of a tilted face),
     and faces turned away (``cos(i) <= 0``) get nothing. Paint travelling farther than
-    ``max_range`` = 0.4 m (3.3 stand-offs, where the on-axis rate is below 10 %) is ignored.
+    ``max_range`` = 0.3 m (2.5 stand-offs, where the on-axis rate is 16 % of the nominal) is
+    ignored.
 
 Occlusion
     A face receives paint from a pose only if the ray from the nozzle to the face's centroid
-    hits that face first (``trimesh`` ray casting; Embree through ``embreex`` when installed,
-    trimesh's pure-Python intersector otherwise, same answers, slower).
+    hits that face first (for a deposition cell, see below: its largest face). Ray casting is
+    ``trimesh``'s: Embree through ``embreex`` when installed, trimesh's pure-Python
+    intersector otherwise (same answers, slower).
 
 Time integration
     Thickness per face is the integral of the rate over the trajectory's time: each trajectory
@@ -54,10 +56,13 @@ Time integration
     closed-form test of a single pass agrees to 2 % of its peak film.
 
 Mesh resolution
-    The generator's meshes are coarse (a cuboid has 12 triangles); the simulation subdivides
-    them (``trimesh.remesh.subdivide_to_size``) until no edge is longer than
-    ``max_face_edge`` = 0.05 m, a third of the spray width, and reports thickness per
-    subdivided face.
+    The generator's meshes are coarse (a cuboid has 12 triangles); the simulation splits
+    triangles at the midpoint of their longest edge (:func:`bisect_to_size`) until no edge is
+    longer than ``max_face_edge`` = 0.05 m, a third of the spray width, and reports thickness
+    per subdivided face. Long thin input triangles (the corrugations' strips) stay narrow, so
+    faces whose centroids fall in the same ``max_face_edge / 2`` voxel with the same rounded
+    normal (``round(2 n)``, about 30 degree bins) form one *deposition cell*, simulated once at
+    its largest face with its area-weighted normal; each face gets its cell's film.
 
 Coverage (the issue's definition, after MaskPlanner's coverage script)
     The reference is the expert paths' own simulation. Its painted area is the set of faces
@@ -67,6 +72,7 @@ Coverage (the issue's definition, after MaskPlanner's coverage script)
     variation (std / mean) of the prediction's film over the faces it covers.
 """
 from dataclasses import dataclass
+import itertools
 
 import numpy as np
 
@@ -93,7 +99,7 @@ class SprayModel:
     # Deposited film volume per second (m^3/s).
     deposition_rate: float = 9e-7
     # Farthest distance (m) from the nozzle at which paint is still counted.
-    max_range: float = 0.4
+    max_range: float = 0.3
     # Largest spacing (m) between integration stations along a trajectory.
     step: float = 0.01
     # Longest mesh edge (m) after subdivision for the simulation.
@@ -129,6 +135,55 @@ class SprayModel:
         return self.peak_rate * inside ** (self.beta - 1.0)
 
 
+def bisect_to_size(vertices, faces, max_edge, max_rounds=64):
+    """
+    Split triangles at the midpoint of their longest edge until no edge exceeds ``max_edge``.
+
+    Longest-edge bisection keeps long thin triangles (corrugation strips, window frames) from
+    being over-refined across their short side, as 4-way subdivision would. The result may
+    have T-junctions (a vertex on a neighbour's edge): the surface is the same, which is all
+    the deposition model and the ray casting need.
+
+    Parameters
+    ----------
+    vertices
+        (V, 3) metres.
+    faces
+        (F, 3) vertex indices, counter-clockwise seen from outside.
+    max_edge
+        longest allowed edge (m).
+    max_rounds
+        safety bound on the bisection rounds.
+
+    Returns
+    -------
+    ``(vertices (V', 3), faces (F', 3))`` with the input orientation.
+
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if not max_edge > 0:
+        raise ValueError(f'max_edge must be positive, got {max_edge}')
+    for _ in range(max_rounds):
+        corners = vertices[faces]  # (F, 3, 3)
+        edges = np.linalg.norm(corners[:, [1, 2, 0]] - corners, axis=2)  # (F, 3): ab, bc, ca
+        longest = edges.argmax(axis=1)  # (F,)
+        split = edges[np.arange(len(faces)), longest] > max_edge
+        if not np.any(split):
+            return vertices, faces
+        chosen = faces[split]  # (S, 3)
+        roll = longest[split]
+        # rotate each face so its longest edge is (a, b): orientation is preserved
+        order = (roll[:, None] + np.arange(3)[None, :]) % 3  # (S, 3)
+        a, b, c = np.take_along_axis(chosen, order, axis=1).T
+        midpoints = (vertices[a] + vertices[b]) / 2  # (S, 3)
+        m = len(vertices) + np.arange(len(chosen))
+        vertices = np.vstack([vertices, midpoints])
+        faces = np.vstack([faces[~split], np.column_stack([a, m, c]),
+                           np.column_stack([m, b, c])])
+    raise ValueError(f'bisection did not reach {max_edge} m edges in {max_rounds} rounds')
+
+
 class PaintMesh:
     """
     A part's mesh prepared for the simulation: subdivided, with centroids, normals, areas.
@@ -139,14 +194,13 @@ class PaintMesh:
 
     def __init__(self, mesh, max_face_edge=SprayModel.max_face_edge):
         """Subdivide ``mesh`` (a trimesh.Trimesh in metres) to ``max_face_edge`` metres."""
-        import trimesh
         from scipy.spatial import cKDTree
+        import trimesh
         if not isinstance(mesh, trimesh.Trimesh):
             raise ValueError(f'expected a trimesh.Trimesh, got {type(mesh).__name__}')
         if len(mesh.faces) == 0:
             raise ValueError('the mesh has no faces')
-        vertices, faces = trimesh.remesh.subdivide_to_size(
-            mesh.vertices, mesh.faces, max_edge=max_face_edge, max_iter=20)
+        vertices, faces = bisect_to_size(mesh.vertices, mesh.faces, max_face_edge)
         self.mesh = trimesh.Trimesh(vertices, faces, process=False)
         keep = self.mesh.area_faces > 0
         if not np.all(keep):
@@ -155,7 +209,25 @@ class PaintMesh:
         self.centroids = np.asarray(self.mesh.triangles_center)  # (F, 3)
         self.normals = np.asarray(self.mesh.face_normals)  # (F, 3)
         self.areas = np.asarray(self.mesh.area_faces)  # (F,)
-        self.tree = cKDTree(self.centroids)
+        # deposition cells: faces whose centroids share a (max_face_edge / 2) voxel and whose
+        # normals round to the same (2 n) integer vector are simulated once, at the largest
+        # face of the cell, with the cell's area-weighted normal
+        self.cell_size = max_face_edge / 2
+        keys = np.column_stack([np.floor(self.centroids / self.cell_size),
+                                np.round(self.normals * 2.0)]).astype(np.int64)  # (F, 6)
+        _, self.face_cell = np.unique(keys, axis=0, return_inverse=True)  # (F,)
+        self.face_cell = self.face_cell.reshape(-1)
+        order = np.lexsort((-self.areas, self.face_cell))
+        first = np.flatnonzero(np.r_[True, np.diff(self.face_cell[order]) != 0])
+        self.cell_face = order[first]  # (C,) the representative face of each cell
+        cells = len(self.cell_face)
+        normal_sum = np.stack([np.bincount(self.face_cell, self.areas * self.normals[:, d],
+                                           minlength=cells) for d in range(3)], axis=1)
+        norm = np.linalg.norm(normal_sum, axis=1, keepdims=True)
+        self.cell_normals = np.where(norm > 0, normal_sum / np.maximum(norm, 1e-300),
+                                     self.normals[self.cell_face])  # (C, 3)
+        self.cell_centroids = self.centroids[self.cell_face]  # (C, 3)
+        self.tree = cKDTree(self.cell_centroids)
         self.ray = self.mesh.ray
 
     def __len__(self):
@@ -244,9 +316,10 @@ def _station_rates(paint_mesh, nozzles, axes, model):
     """
     Return the unoccluded film rates of a batch of nozzle poses.
 
-    ``nozzles`` (S, 3) m and unit ``axes`` (S, 3); returns ``(station, face, rate, ray)``:
-    one entry per (station, face) pair inside the cone and facing the nozzle, ``rate`` in m/s,
-    ``ray`` the unit vector from the nozzle to the face centroid.
+    ``nozzles`` (S, 3) m and unit ``axes`` (S, 3); returns ``(station, cell, rate, ray)``:
+    one entry per (station, deposition cell) pair inside the cone and facing the nozzle,
+    ``rate`` in m/s, ``ray`` the unit vector from the nozzle to the cell's representative
+    face centroid.
     """
     tan_cone = model.footprint_radius / model.standoff
     cos_cone = 1.0 / np.sqrt(1.0 + tan_cone ** 2)
@@ -254,28 +327,29 @@ def _station_rates(paint_mesh, nozzles, axes, model):
     radius = model.max_range * np.sqrt(max(0.25, 1.25 - cos_cone))
     candidates = paint_mesh.tree.query_ball_point(nozzles + model.max_range / 2 * axes, radius)
     counts = np.fromiter((len(c) for c in candidates), dtype=np.intp, count=len(candidates))
-    station = np.repeat(np.arange(len(nozzles)), counts)  # (C,)
+    station = np.repeat(np.arange(len(nozzles)), counts)  # (P,)
     if station.size == 0:
         empty = np.zeros(0, dtype=np.intp)
         return empty, empty, np.zeros(0), np.zeros((0, 3))
-    face = np.fromiter((f for c in candidates for f in c), dtype=np.intp, count=station.size)
-    offset = paint_mesh.centroids[face] - nozzles[station]  # (C, 3)
+    cell = np.fromiter(itertools.chain.from_iterable(candidates), dtype=np.intp,
+                       count=station.size)
+    offset = paint_mesh.cell_centroids[cell] - nozzles[station]  # (P, 3)
     distance = np.linalg.norm(offset, axis=1)
     axial = np.einsum('cd,cd->c', offset, axes[station])
     keep = (axial > 1e-9) & (distance <= model.max_range)
-    station, face, offset, distance, axial = (
-        station[keep], face[keep], offset[keep], distance[keep], axial[keep])
+    station, cell, offset, distance, axial = (
+        station[keep], cell[keep], offset[keep], distance[keep], axial[keep])
     tan_sq = np.maximum(distance ** 2 - axial ** 2, 0.0) / axial ** 2
     inside = 1.0 - tan_sq / tan_cone ** 2
     ray = offset / distance[:, None]
-    incidence = -np.einsum('cd,cd->c', paint_mesh.normals[face], ray)
+    incidence = -np.einsum('cd,cd->c', paint_mesh.cell_normals[cell], ray)
     keep = (inside > 0) & (incidence > 0)
-    station, face, ray, distance, axial = (
-        station[keep], face[keep], ray[keep], distance[keep], axial[keep])
+    station, cell, ray, distance, axial = (
+        station[keep], cell[keep], ray[keep], distance[keep], axial[keep])
     cos_alpha = axial / distance
     rate = (model.peak_rate * inside[keep] ** (model.beta - 1.0) / cos_alpha ** 3
             * (model.standoff / distance) ** 2 * incidence[keep])
-    return station, face, rate, ray
+    return station, cell, rate, ray
 
 
 def simulate_thickness(paint_mesh, trajectories, model=SprayModel(), occlusion=True):
@@ -298,10 +372,10 @@ def simulate_thickness(paint_mesh, trajectories, model=SprayModel(), occlusion=T
     (F,) float64 film thickness per face, metres.
 
     """
-    thickness = np.zeros(len(paint_mesh))
+    film = np.zeros(len(paint_mesh.cell_face))  # per deposition cell
     stations = [deposition_stations(trajectory, model) for trajectory in trajectories]
     if not stations:
-        return thickness
+        return np.zeros(len(paint_mesh))
     positions = np.concatenate([s[0] for s in stations])  # (S, 3)
     directions = np.concatenate([s[1] for s in stations])  # (S, 3)
     seconds = np.concatenate([s[2] for s in stations])  # (S,)
@@ -309,15 +383,14 @@ def simulate_thickness(paint_mesh, trajectories, model=SprayModel(), occlusion=T
     batch = 2000
     for start in range(0, len(nozzles), batch):
         part = slice(start, start + batch)
-        station, face, rate, ray = _station_rates(paint_mesh, nozzles[part], directions[part],
+        station, cell, rate, ray = _station_rates(paint_mesh, nozzles[part], directions[part],
                                                   model)
-        if occlusion and face.size:
+        if occlusion and cell.size:
             first = paint_mesh.ray.intersects_first(nozzles[part][station], ray)
-            visible = first == face
-            station, face, rate = station[visible], face[visible], rate[visible]
-        thickness += np.bincount(face, weights=rate * seconds[part][station],
-                                 minlength=len(thickness))
-    return thickness
+            visible = first == paint_mesh.cell_face[cell]
+            station, cell, rate = station[visible], cell[visible], rate[visible]
+        film += np.bincount(cell, weights=rate * seconds[part][station], minlength=len(film))
+    return film[paint_mesh.face_cell]  # (F,)
 
 
 def _weighted_percentile(values, weights, percentile):

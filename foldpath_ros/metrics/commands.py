@@ -1,0 +1,232 @@
+"""
+The ``eval``, ``score`` and ``baseline-retrieval`` subcommands of ``foldpath``.
+
+``foldpath eval --checkpoint CKPT --data DIR [--split test] [--out REPORT_DIR]
+[--save-predictions DIR] [--max-samples K]`` runs the network on the split, writes its
+predictions in the predictions layout (``docs/PREDICTIONS.md``, :mod:`.predictions`), then
+scores them exactly as ``foldpath score`` does: one scoring path for every planner.
+``--method retrieval`` evaluates the retrieval baseline instead of a checkpoint.
+
+``foldpath score --pred DIR --data DIR [--split test] [--out REPORT_DIR]`` scores any
+planner's predictions; ``foldpath baseline-retrieval --data DIR --out PRED_DIR`` writes the
+retrieval baseline's predictions.
+
+Both ``eval`` and ``score`` write ``report.md``, ``report.json`` and ``figures/*.png``
+(:mod:`.report`).
+"""
+from pathlib import Path
+
+
+def _add_scoring_arguments(parser):
+    parser.add_argument('--data', required=True, help='PaintNet-format data set folder')
+    parser.add_argument('--split', default='test', choices=('test', 'train'),
+                        help='split to evaluate (default test)')
+    parser.add_argument('--categories', nargs='+', default=None,
+                        help='categories to evaluate (default: all with the split)')
+    parser.add_argument('--max-samples', type=int, default=None,
+                        help='at most K samples per category (default: all)')
+    parser.add_argument('--confidence-threshold', type=float, default=0.5,
+                        help='predictions at/above it enter PCD and coverage (default 0.5); '
+                             'AP always ranks all predictions')
+    parser.add_argument('--no-coverage', action='store_true',
+                        help='skip the paint-coverage simulation (the slow part)')
+    parser.add_argument('--coverage-samples', type=int, default=None,
+                        help='simulate coverage on at most K samples per category')
+    parser.add_argument('--workers', type=int, default=1,
+                        help='processes for the DTW F-scores (default 1)')
+    parser.add_argument('--no-figures', action='store_true', help='write no PNG figures')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+
+
+def register(subparsers):
+    """Add the ``eval``, ``score`` and ``baseline-retrieval`` parsers."""
+    evaluate = subparsers.add_parser(
+        'eval', help='evaluate a checkpoint (or the retrieval baseline) on a data set',
+        description='Run a FoldPath checkpoint on a PaintNet-format split, write its '
+                    'predictions in the predictions layout, and score them: PCD, AP_DTW^50, '
+                    'AP_DTW, AP_DTW^easy, paint coverage; Markdown + JSON table, figures.')
+    source = evaluate.add_mutually_exclusive_group(required=True)
+    source.add_argument('--checkpoint', help='checkpoint (X.safetensors, X.json or stem X)')
+    source.add_argument('--method', choices=('retrieval',),
+                        help='evaluate a baseline instead of a checkpoint')
+    _add_scoring_arguments(evaluate)
+    evaluate.add_argument('--out', default='eval_report', help='report folder')
+    evaluate.add_argument('--save-predictions', default=None,
+                          help='predictions folder (default: <out>/predictions)')
+    evaluate.add_argument('--batch-size', type=int, default=4, help='clouds per forward pass')
+    evaluate.add_argument('--device', default='cpu', help="torch device (default 'cpu')")
+    evaluate.set_defaults(func=run_eval)
+
+    score = subparsers.add_parser(
+        'score', help="score any planner's predictions folder against a data set",
+        description='Score predictions laid out as <pred>/<category>/<sample>/trajectory.txt '
+                    '(PaintNet format, mm) + confidence.txt (one float per strokeId); see '
+                    'docs/PREDICTIONS.md.')
+    score.add_argument('--pred', required=True, help='predictions folder')
+    _add_scoring_arguments(score)
+    score.add_argument('--out', default='score_report', help='report folder')
+    score.add_argument('--name', default=None, help='method name in the table (default: '
+                       'the predictions folder name)')
+    score.set_defaults(func=run_score)
+
+    retrieval = subparsers.add_parser(
+        'baseline-retrieval', help="write the retrieval baseline's predictions",
+        description='For each sample of a split, the training part nearest in chamfer '
+                    "distance donates its paths, mapped onto the sample's bounding box.")
+    retrieval.add_argument('--data', required=True, help='PaintNet-format data set folder')
+    retrieval.add_argument('--out', required=True, help='predictions folder to write')
+    retrieval.add_argument('--split', default='test', choices=('test', 'train'))
+    retrieval.add_argument('--categories', nargs='+', default=None)
+    retrieval.add_argument('--max-samples', type=int, default=None)
+    retrieval.add_argument('--no-progress', action='store_true')
+    retrieval.set_defaults(func=run_baseline_retrieval)
+
+
+def _progress(args):
+    if args.no_progress:
+        return None
+    from tqdm import tqdm
+    return tqdm
+
+
+def _check_counts(args):
+    for name in ('max_samples', 'coverage_samples'):
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            raise ValueError(f'--{name.replace("_", "-")} must be >= 1, got {value}')
+    if getattr(args, 'workers', 1) < 1:
+        raise ValueError(f'--workers must be >= 1, got {args.workers}')
+    if getattr(args, 'batch_size', 1) < 1:
+        raise ValueError(f'--batch-size must be >= 1, got {args.batch_size}')
+
+
+def _categories(args):
+    from foldpath_ros.metrics.scoring import categories_present
+    present = categories_present(args.data, args.split)
+    if args.categories is None:
+        return present
+    missing = [c for c in args.categories if c not in present]
+    if missing:
+        raise ValueError(f'{args.data}: no {args.split} split for {", ".join(missing)} '
+                         f'(present: {", ".join(present)})')
+    return list(args.categories)
+
+
+def _score_and_report(args, pred_dir, method, extra_settings):
+    from foldpath_ros.metrics.report import markdown_table, write_report
+    from foldpath_ros.metrics.scoring import score_predictions, ScoreOptions
+
+    options = ScoreOptions(confidence_threshold=args.confidence_threshold,
+                           coverage=not args.no_coverage,
+                           coverage_samples=args.coverage_samples, workers=args.workers,
+                           max_samples=args.max_samples)
+    categories = _categories(args)
+    summaries, samples = score_predictions(pred_dir, args.data, args.split, categories,
+                                           options, _progress(args))
+    settings = dict(extra_settings, data=str(args.data), split=args.split,
+                    predictions=str(pred_dir), delta=options.delta,
+                    theta_deg=options.theta_deg, gt_max_spacing_m=options.gt_max_spacing,
+                    confidence_threshold=options.confidence_threshold,
+                    coverage=options.coverage, coverage_samples=options.coverage_samples,
+                    max_samples=options.max_samples)
+    files = write_report(args.out, summaries, samples, method, settings,
+                         figures=not args.no_figures)
+    print(markdown_table(summaries, method))
+    print(f'report: {files[0]} (+ {len(files) - 1} files)')
+    return 0
+
+
+def run_score(args):
+    """Run ``foldpath score``; returns the exit status."""
+    _check_counts(args)
+    pred_dir = Path(args.pred)
+    if not pred_dir.is_dir():
+        raise FileNotFoundError(f'{pred_dir}: predictions folder not found')
+    return _score_and_report(args, pred_dir, args.name or pred_dir.name, {})
+
+
+def _write_retrieval(data, out, split, categories, max_samples, progress):
+    from foldpath_ros.metrics.predictions import write_prediction
+    from foldpath_ros.metrics.retrieval import retrieval_predictions
+    count = 0
+    for category in categories:
+        for name, paths, confidences in retrieval_predictions(data, category, split,
+                                                              max_samples, progress):
+            write_prediction(out, category, name, paths, confidences)
+            count += 1
+    return count
+
+
+def run_baseline_retrieval(args):
+    """Run ``foldpath baseline-retrieval``; returns the exit status."""
+    _check_counts(args)
+    count = _write_retrieval(args.data, args.out, args.split, _categories(args),
+                             args.max_samples, _progress(args))
+    print(f'wrote retrieval predictions for {count} samples to {args.out}')
+    return 0
+
+
+def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=None,
+                       batch_size=4, device='cpu', progress=None):
+    """
+    Run a checkpoint on a split and write every query's path in the predictions layout.
+
+    Inputs are the data set's normalised clouds (``checkpoint.normalization_scale``, each
+    centred on its mesh-vertex mean) at ``config.num_points`` points; the paths are sampled at
+    ``s = linspace(-1, 1, config.test_waypoints)`` and mapped back to metres.
+
+    Returns
+    -------
+    the number of samples written.
+
+    """
+    import torch
+
+    from foldpath_ros.data.normalize import Normalization
+    from foldpath_ros.data.paintnet import collate_samples, PaintNetDataset
+    from foldpath_ros.metrics.predictions import write_prediction
+    from foldpath_ros.model.checkpoint import load_checkpoint
+
+    loaded = load_checkpoint(checkpoint, device=device)
+    config = loaded.config
+    s = torch.linspace(-1.0, 1.0, config.test_waypoints, device=device)  # (T,)
+    count = 0
+    for category in categories:
+        dataset = PaintNetDataset(data, [category], split=split,
+                                  num_points=config.num_points,
+                                  scale=loaded.normalization_scale)
+        indices = list(range(len(dataset)))[:max_samples]
+        batches = [indices[i:i + batch_size] for i in range(0, len(indices), batch_size)]
+        wrap = progress or (lambda iterable, **_: iterable)
+        for batch_indices in wrap(batches, desc=f'{category}: predicting', unit='batch'):
+            batch = collate_samples([dataset[i] for i in batch_indices])
+            with torch.no_grad():
+                poses, confidences = loaded.model(batch['points'].to(device), s)
+            poses = poses.double().cpu().numpy()  # (B, N, T, 6) normalised
+            confidences = confidences.double().cpu().numpy()  # (B, N)
+            for b, name in enumerate(batch['name']):
+                norm = Normalization(batch['centre'][b], batch['scale'][b])
+                paths = [norm.to_metres(path) for path in poses[b]]  # N x (T, 6) metres
+                write_prediction(out, category, name, paths, confidences[b])
+                count += 1
+    return count
+
+
+def run_eval(args):
+    """Run ``foldpath eval``: predict, write the predictions layout, score it."""
+    _check_counts(args)
+    categories = _categories(args)
+    pred_dir = Path(args.save_predictions or Path(args.out) / 'predictions')
+    progress = _progress(args)
+    if args.method == 'retrieval':
+        count = _write_retrieval(args.data, pred_dir, args.split, categories,
+                                 args.max_samples, progress)
+        method, extra = 'retrieval', {'method': 'retrieval'}
+    else:
+        count = predict_checkpoint(args.checkpoint, args.data, args.split, categories,
+                                   pred_dir, args.max_samples, args.batch_size, args.device,
+                                   progress)
+        method, extra = Path(args.checkpoint).stem, {'checkpoint': str(args.checkpoint)}
+    print(f'wrote predictions for {count} samples to {pred_dir}')
+    args.categories = categories
+    return _score_and_report(args, pred_dir, method, extra)

@@ -1,0 +1,237 @@
+"""
+Scoring a predictions folder against a PaintNet-format data set: the one path every planner takes.
+
+For each category of the data set, for the samples of a split (``test`` by default):
+
+- Normalisation: the category's per-dataset factor from its *training* split
+  (:func:`foldpath_ros.data.paintnet.dataset_scale_factor`, PaintNet's convention: each
+  category is its own data set), centred on each sample's mesh-vertex mean; ``delta`` is in
+  those normalised units. Predictions (metres, the part's frame) are normalised the same way.
+- AP_DTW, AP_DTW^50, AP_DTW^easy (:mod:`.ap_dtw`): all predictions of all samples of the
+  category, ranked by confidence; GT at its recorded resolution, densified to <= 1 cm gaps.
+- PCD (:mod:`.pcd`): per sample, the poses of the predictions with confidence >= the threshold
+  (the single most confident one if none reaches it) against the GT paths resampled by arc
+  length at the predictions' own number of poses per path (the "analogous sampling" the paper
+  describes); averaged over samples. A sample without any prediction has no PCD; the count of
+  such samples is reported.
+- Coverage (:mod:`.coverage`): per sample, the expert paths and the predictions above the
+  threshold, each retimed by :func:`foldpath_ros.retime.retime_path` with default limits and
+  simulated on the part's mesh; coverage % and thickness CV averaged over samples.
+"""
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+
+from foldpath_ros.metrics import ap_dtw
+from foldpath_ros.metrics import coverage as paint
+from foldpath_ros.metrics.pcd import pose_chamfer
+from foldpath_ros.metrics.predictions import read_prediction
+import numpy as np
+
+
+@dataclass
+class ScoreOptions:
+    """Settings of :func:`score_predictions`; defaults are the paper's and the issue's."""
+
+    # Position threshold, normalised units.
+    delta: float = ap_dtw.DELTA
+    # Orientation threshold, degrees.
+    theta_deg: float = ap_dtw.THETA_DEG
+    # Largest GT point gap fed to AP_DTW, metres.
+    gt_max_spacing: float = ap_dtw.GT_MAX_SPACING_M
+    # Predictions at or above this confidence enter PCD and coverage.
+    confidence_threshold: float = 0.5
+    # Simulate paint coverage (the slow part: seconds per sample).
+    coverage: bool = True
+    # Simulate coverage on at most this many samples per category (None: all).
+    coverage_samples: int = None
+    # The spray model for coverage.
+    spray_model: paint.SprayModel = field(default_factory=paint.SprayModel)
+    # Worker processes for the DTW F-scores.
+    workers: int = 1
+    # At most this many samples per category (None: the whole split).
+    max_samples: int = None
+    # Keep per-sample films and paths for this many samples per category (figures).
+    keep_samples: int = 3
+
+    def __post_init__(self):
+        """Validate the numbers, naming the field."""
+        for name in ('delta', 'theta_deg', 'gt_max_spacing'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f'{name} must be a positive number, got {value!r}')
+        if not 0 < self.theta_deg < 180:
+            raise ValueError(f'theta_deg must be in (0, 180), got {self.theta_deg}')
+        for name in ('workers', 'max_samples', 'coverage_samples', 'keep_samples'):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or value < 0 or
+                                      (name == 'workers' and value < 1)):
+                raise ValueError(f'{name} must be a non-negative integer, got {value!r}')
+
+
+@dataclass
+class SampleScore:
+    """Per-sample results; ``detail`` holds paths and films for figures (kept samples only)."""
+
+    category: str
+    name: str
+    predictions: int
+    confident: int
+    gt_paths: int
+    pcd: float = float('nan')
+    coverage_percent: float = float('nan')
+    uniformity_cv: float = float('nan')
+    reference_cv: float = float('nan')
+    best_fscores: list = field(default_factory=list)
+    detail: dict = None
+
+
+def _confident(prediction, threshold):
+    """Return the indices of predictions used by PCD/coverage (>= threshold, else the top one)."""
+    keep = np.flatnonzero(prediction.confidences >= threshold)
+    if keep.size == 0 and len(prediction.confidences):
+        keep = np.array([int(np.argmax(prediction.confidences))])
+    return keep
+
+
+def _pcd_gt(gt_paths, poses_per_path):
+    from foldpath_ros.data.sampling import resample_path
+    s = np.linspace(-1.0, 1.0, poses_per_path)
+    return [resample_path(path, s) for path in gt_paths]
+
+
+def score_category(pred_root, data_root, category, split='test', options=None, progress=None):
+    """
+    Score one category's predictions.
+
+    Parameters
+    ----------
+    pred_root
+        the predictions folder (layout in :mod:`.predictions`).
+    data_root
+        the PaintNet-format data set.
+    category
+        the category folder name.
+    split
+        'test' or 'train'.
+    options
+        a :class:`ScoreOptions`.
+    progress
+        optional ``tqdm``-like wrapper for per-sample progress.
+
+    Returns
+    -------
+    ``(summary dict, list of SampleScore)``.
+
+    """
+    from foldpath_ros.data import paintnet
+    from foldpath_ros.data.normalize import Normalization
+
+    options = options or ScoreOptions()
+    wrap = progress or (lambda iterable, **_: iterable)
+    scale = paintnet.dataset_scale_factor(data_root, [category])
+    names = paintnet.read_split(data_root, category, split)
+    if options.max_samples is not None:
+        names = names[:options.max_samples]
+    if not names:
+        raise ValueError(f'{data_root}/{category}: the {split} split is empty')
+    spacing = options.gt_max_spacing / scale  # normalised units
+    samples, ap_inputs, confidences = [], [], []
+    for index, name in enumerate(wrap(names, desc=f'{category}: reading', unit='sample')):
+        sample = paintnet.read_sample(Path(data_root) / category / name)
+        prediction = read_prediction(pred_root, category, name)
+        norm = Normalization.for_mesh(sample.mesh.vertices, scale)
+        gt_norm = [ap_dtw.densify_path(norm.to_model(p), spacing) for p in sample.paths]
+        pred_norm = [norm.to_model(np.asarray(p, dtype=np.float64)) for p in prediction.paths]
+        ap_inputs.append((pred_norm, gt_norm))
+        confidences.append(prediction.confidences)
+        keep = _confident(prediction, options.confidence_threshold)
+        score = SampleScore(category=category, name=name, predictions=len(prediction.paths),
+                            confident=int(keep.size), gt_paths=len(sample.paths))
+        if keep.size:
+            per_path = int(np.median([len(pred_norm[k]) for k in keep]))
+            gt_resampled = [norm.to_model(p) for p in _pcd_gt(sample.paths, max(per_path, 2))]
+            score.pcd = pose_chamfer([pred_norm[k] for k in keep], gt_resampled)
+        do_coverage = options.coverage and (options.coverage_samples is None
+                                            or index < options.coverage_samples)
+        keep_detail = index < options.keep_samples
+        if do_coverage:
+            mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
+            reference_traj, _ = paint.retime_paths(sample.paths)
+            predicted_traj, skipped = paint.retime_paths([prediction.paths[k] for k in keep])
+            reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
+            predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
+            if np.any(reference > 0):
+                result = paint.coverage(reference, predicted, mesh.areas)
+                score.coverage_percent = result.coverage_percent
+                score.uniformity_cv = result.uniformity_cv
+                score.reference_cv = paint.coverage(reference, reference, mesh.areas) \
+                    .uniformity_cv
+            if keep_detail:
+                score.detail = {'mesh': mesh, 'reference_film': reference,
+                                'predicted_film': predicted, 'retime_skipped': skipped}
+        if keep_detail:
+            score.detail = dict(score.detail or {}, mesh_m=sample.mesh,
+                                gt_paths=sample.paths,
+                                pred_paths=[prediction.paths[k] for k in keep])
+        samples.append(score)
+    fscores = ap_dtw.dataset_fscores(ap_inputs, workers=options.workers, delta=options.delta,
+                                     theta_deg=options.theta_deg)
+    for score, matrix in zip(samples, fscores):
+        score.best_fscores = (matrix.max(axis=0).tolist() if matrix.size else
+                              [0.0] * score.gt_paths)
+    summary = ap_dtw.ap_summary(fscores, confidences)
+    pcds = np.array([s.pcd for s in samples])
+    coverages = np.array([s.coverage_percent for s in samples])
+    cvs = np.array([s.uniformity_cv for s in samples])
+    summary.update({
+        'PCD': _nanmean(pcds),
+        'coverage': _nanmean(coverages),
+        'uniformity_cv': _nanmean(cvs),
+        'reference_uniformity_cv': _nanmean(np.array([s.reference_cv for s in samples])),
+        'samples': len(samples),
+        'samples_without_prediction': int(np.sum(np.isnan(pcds))),
+        'coverage_samples': int(np.sum(~np.isnan(coverages))),
+        'predictions': int(sum(s.predictions for s in samples)),
+        'gt_paths': int(sum(s.gt_paths for s in samples)),
+        'scale_m': scale,
+    })
+    return summary, samples
+
+
+def _nanmean(values):
+    values = values[~np.isnan(values)]
+    return float(values.mean()) if values.size else float('nan')
+
+
+def categories_present(data_root, split='test'):
+    """Return the known categories that have a ``<split>_split.json`` in ``data_root``."""
+    from foldpath_ros.data import paintnet
+    from foldpath_ros.data.parts import CATEGORIES
+    found = [c for c in CATEGORIES if paintnet.split_path(data_root, c, split).is_file()]
+    if not found:
+        raise FileNotFoundError(f'{data_root}: no category with a {split}_split.json '
+                                f'(expected some of {", ".join(CATEGORIES)})')
+    return found
+
+
+def score_predictions(pred_root, data_root, split='test', categories=None, options=None,
+                      progress=None):
+    """
+    Score a predictions folder on every category (or those listed).
+
+    Returns
+    -------
+    ``(summaries {category: dict}, samples {category: [SampleScore]})``.
+
+    """
+    if not Path(pred_root).is_dir():
+        raise FileNotFoundError(f'{pred_root}: predictions folder not found')
+    if not Path(data_root).is_dir():
+        raise FileNotFoundError(f'{data_root}: data set folder not found')
+    categories = list(categories) if categories else categories_present(data_root, split)
+    summaries, samples = {}, {}
+    for category in categories:
+        summaries[category], samples[category] = score_category(
+            pred_root, data_root, category, split, options, progress)
+    return summaries, samples
