@@ -1,0 +1,140 @@
+"""End-to-end scoring: predictions layout, ``foldpath score``/``eval``, retrieval baseline."""
+import json
+
+from foldpath_ros.cli import main
+from foldpath_ros.data import generate
+from foldpath_ros.data import paintnet
+from foldpath_ros.metrics import predictions as layout
+from foldpath_ros.metrics import retrieval
+import numpy as np
+import pytest
+import trimesh
+
+
+@pytest.fixture(scope='module')
+def dataset(tmp_path_factory):
+    """Return a real procedural PaintNet-format data set: 2 train + 2 test cuboids."""
+    root = tmp_path_factory.mktemp('data')
+    generate.generate_dataset(root, ['cuboids'], 4, seed=3, test_fraction=0.5, progress=False)
+    return root
+
+
+def write_gt_as_predictions(root, out, keep=lambda k: True, confidence=0.9):
+    """Write each test sample's own GT paths (those ``keep`` selects) as its predictions."""
+    kept = total = 0
+    for name in paintnet.read_split(root, 'cuboids', 'test'):
+        paths = paintnet.read_sample(root / 'cuboids' / name).paths
+        chosen = [p for k, p in enumerate(paths) if keep(k)]
+        layout.write_prediction(out, 'cuboids', name, chosen, np.full(len(chosen), confidence))
+        kept += len(chosen)
+        total += len(paths)
+    return kept, total
+
+
+def read_report(folder):
+    """Return the cuboids summary of a report folder's report.json."""
+    return json.loads((folder / 'report.json').read_text())['categories']['cuboids']
+
+
+def test_oracle_predictions_score_perfectly(dataset, tmp_path):
+    write_gt_as_predictions(dataset, tmp_path / 'pred')
+    assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
+                 '--out', str(tmp_path / 'report'), '--no-progress', '--no-figures']) == 0
+    summary = read_report(tmp_path / 'report')
+    assert summary['AP_DTW'] == pytest.approx(100.0)
+    assert summary['AP_DTW_50'] == pytest.approx(100.0)
+    assert summary['AP_DTW_easy'] == pytest.approx(100.0)
+    assert summary['coverage'] == pytest.approx(100.0)
+    assert summary['PCD'] < 1.0  # full-resolution GT against itself resampled
+    assert summary['samples'] == 2 and summary['samples_without_prediction'] == 0
+    assert (tmp_path / 'report' / 'report.md').read_text().count('| cuboids |') == 1
+
+
+def test_dropping_paths_lowers_ap_and_coverage_as_predicted(dataset, tmp_path):
+    kept, total = write_gt_as_predictions(dataset, tmp_path / 'pred', keep=lambda k: k % 2 == 0)
+    assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
+                 '--out', str(tmp_path / 'report'), '--no-progress']) == 0
+    summary = read_report(tmp_path / 'report')
+    # every prediction is a true positive with F = 1, recall stops at kept / total: the
+    # 101-point AP is 100 x (the recall points <= kept / total) / 101 at every tau
+    reached = sum(1 for k in range(101) if k / 100 <= kept / total + 1e-12)
+    assert summary['AP_DTW'] == pytest.approx(100.0 * reached / 101)
+    assert summary['AP_DTW_50'] == pytest.approx(100.0 * reached / 101)
+    assert 5.0 < summary['coverage'] < 95.0
+    figures = sorted(p.name for p in (tmp_path / 'report' / 'figures').iterdir())
+    assert figures == ['coverage_cuboids.png', 'paths_cuboids.png']
+
+
+def test_eval_runs_a_checkpoint_through_the_same_scoring(dataset, tmp_path, tiny_checkpoint):
+    out = tmp_path / 'eval'
+    assert main(['eval', '--checkpoint', str(tiny_checkpoint), '--data', str(dataset),
+                 '--out', str(out), '--no-progress', '--no-coverage', '--max-samples', '1',
+                 '--no-figures']) == 0
+    name = paintnet.read_split(dataset, 'cuboids', 'test')[0]
+    written = layout.read_prediction(out / 'predictions', 'cuboids', name)
+    assert len(written.paths) == 8 and all(p.shape == (32, 6) for p in written.paths)
+    assert np.all((written.confidences >= 0) & (written.confidences <= 1))
+    summary = read_report(out)
+    assert summary['samples'] == 1 and summary['predictions'] == 8
+    assert 0.0 <= summary['AP_DTW_easy'] <= 100.0
+
+
+def test_retrieval_baseline_scores_through_eval(dataset, tmp_path):
+    out = tmp_path / 'retrieval'
+    assert main(['eval', '--method', 'retrieval', '--data', str(dataset), '--out', str(out),
+                 '--no-progress', '--coverage-samples', '1', '--no-figures']) == 0
+    summary = read_report(out)
+    assert summary['samples'] == 2 and summary['coverage_samples'] == 1
+    assert summary['predictions'] > 0
+
+
+def test_transfer_paths_maps_box_onto_box():
+    donor = trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]])
+    target = trimesh.creation.box(bounds=[[0, 0, 0], [2, 1, 1]])
+    path = np.array([[1.0, 0.5, 0.5, 1 / np.sqrt(2), 1 / np.sqrt(2), 0.0]])
+    moved = retrieval.transfer_paths([path], donor, target)[0]
+    assert np.allclose(moved[0, :3], [2.0, 0.5, 0.5])
+    assert np.allclose(moved[0, 3:], np.array([0.5, 1.0, 0.0]) / np.hypot(0.5, 1.0))
+
+
+def test_cloud_chamfer_by_hand():
+    a = np.zeros((1, 3))
+    b = np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 0.2]])
+    # a -> b: 0.01; b -> a: (0.01 + 0.04) / 2
+    assert retrieval.cloud_chamfer(a, b) == pytest.approx(0.01 + 0.025)
+
+
+def test_layout_round_trip_and_bad_inputs(tmp_path):
+    path = np.column_stack([np.linspace(0, 1, 5), np.zeros((5, 2)), np.tile([0, 0, -1.0], (5, 1))])
+    layout.write_prediction(tmp_path, 'cuboids', 's', [path, path[::-1]], [0.7, 0.2])
+    back = layout.read_prediction(tmp_path, 'cuboids', 's')
+    assert np.allclose(back.paths[1], path[::-1], atol=1e-6)
+    assert back.confidences.tolist() == [0.7, 0.2]
+    layout.write_prediction(tmp_path, 'cuboids', 'empty', [], [])
+    assert layout.read_prediction(tmp_path, 'cuboids', 'empty').paths == []
+    with pytest.raises(FileNotFoundError, match='no predictions for test sample'):
+        layout.read_prediction(tmp_path, 'cuboids', 'missing')
+    (tmp_path / 'cuboids' / 's' / 'confidence.txt').write_text('0.7\n')
+    with pytest.raises(ValueError, match='1 confidences for 2 strokes'):
+        layout.read_prediction(tmp_path, 'cuboids', 's')
+    (tmp_path / 'cuboids' / 's' / 'confidence.txt').write_text('0.7\nhigh\n')
+    with pytest.raises(ValueError, match=r'confidence.txt:2: not a number'):
+        layout.read_prediction(tmp_path, 'cuboids', 's')
+    with pytest.raises(ValueError, match='2 paths but 1 confidences'):
+        layout.write_prediction(tmp_path, 'cuboids', 's', [path, path], [0.5])
+
+
+def test_score_reports_a_missing_sample_clearly(dataset, tmp_path, capsys):
+    write_gt_as_predictions(dataset, tmp_path / 'pred')
+    name = paintnet.read_split(dataset, 'cuboids', 'test')[1]
+    for file in (tmp_path / 'pred' / 'cuboids' / name).iterdir():
+        file.unlink()
+    (tmp_path / 'pred' / 'cuboids' / name).rmdir()
+    assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
+                 '--out', str(tmp_path / 'r'), '--no-progress', '--no-coverage']) == 1
+    assert f'no predictions for test sample cuboids/{name}' in capsys.readouterr().err
+    assert main(['score', '--pred', str(tmp_path / 'nowhere'), '--data', str(dataset),
+                 '--no-progress']) == 1
+    assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
+                 '--categories', 'windows', '--no-progress']) == 1
+    assert 'no test split for windows' in capsys.readouterr().err
