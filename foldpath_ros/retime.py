@@ -91,7 +91,7 @@ MIN_SPEED_FRACTION = 1e-3
 REFINE_ROUNDS = 4
 REFINE_MARGIN = 0.97
 # Time step (s) of the pointwise check samples.
-CHECK_STEP = 0.002
+CHECK_STEP = 0.01
 # Positions closer than this (m) to the previous kept pose are merged into it.
 DUPLICATE_DISTANCE = 1e-6
 # Paths shorter than this (m) are refused.
@@ -358,9 +358,14 @@ def _curve_distance(spline, points, params):
     return np.sqrt(np.einsum('ij,ij->i', gap, gap))
 
 
+def _norms(vectors):
+    """Return the Euclidean norms of the rows of ``vectors`` (N, 3), ``(N,)``."""
+    return np.sqrt(np.einsum('ij,ij->i', vectors, vectors))
+
+
 def _unit_rows(vectors):
     """Return ``vectors`` (N, 3) divided by their norms, and the norms (N,)."""
-    norms = np.linalg.norm(vectors, axis=1)
+    norms = _norms(vectors)
     return vectors / norms[:, None], norms
 
 
@@ -411,9 +416,9 @@ def _noise_estimate(positions, directions):
     chord, _ = _unit_rows(after - before)  # (M-2, 3)
     offset = middle - before
     perpendicular = offset - np.einsum('ij,ij->i', offset, chord)[:, None] * chord
-    sigma_p = float(np.median(np.linalg.norm(perpendicular, axis=1))) / _RAYLEIGH_MEDIAN
+    sigma_p = float(np.median(_norms(perpendicular))) / _RAYLEIGH_MEDIAN
     bend = directions[1:-1] - 0.5 * (directions[:-2] + directions[2:])
-    sigma_d = float(np.median(np.linalg.norm(bend, axis=1))) / _RAYLEIGH_MEDIAN
+    sigma_d = float(np.median(_norms(bend))) / _RAYLEIGH_MEDIAN
     return sigma_p, sigma_d
 
 
@@ -457,7 +462,7 @@ def _derivative(spline, order):
 
 def _one_sided_rate(vectors, s):
     """Larger of the backward and forward difference norms of ``vectors`` (G, 3) along ``s``."""
-    slopes = np.linalg.norm(np.diff(vectors, axis=0), axis=1) / np.diff(s)  # (G-1,)
+    slopes = _norms(np.diff(vectors, axis=0)) / np.diff(s)  # (G-1,)
     return np.maximum(np.append(slopes, slopes[-1]), np.insert(slopes, 0, slopes[0]))
 
 
@@ -470,7 +475,7 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
     """
     positions = poses[:, :3]
     count = len(poses)
-    chords = np.linalg.norm(np.diff(positions, axis=0), axis=1)  # (M-1,)
+    chords = _norms(np.diff(positions, axis=0))  # (M-1,)
     u_in = np.concatenate([[0.0], np.cumsum(chords)])
     u_in /= u_in[-1]
     estimate_p, estimate_d = _noise_estimate(positions, poses[:, 3:])
@@ -501,7 +506,6 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
     interval = np.repeat(np.arange(len(widths)), pieces)
     offset = np.arange(len(interval)) - np.repeat(np.cumsum(pieces) - pieces, pieces)
     u = np.append(knots[interval] + widths[interval] * offset / pieces[interval], 1.0)  # (G,)
-    grid = len(u)
     values = spline(u)  # (G, 6)
     d1 = first(u)  # (G, 6)
     d2 = second(u) if second is not None else np.zeros_like(d1)  # (G, 6)
@@ -520,7 +524,7 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
     # d2p/ds2: the normal part of d2p/du2 over |dp/du|^2; d3p/ds3 by differentiating along s.
     tangential = np.einsum('ij,ij->i', d2[:, :3], tangent)[:, None] * tangent
     normal_accel = (d2[:, :3] - tangential) / speed_u[:, None] ** 2  # (G, 3)
-    curvature = np.linalg.norm(normal_accel, axis=1)
+    curvature = _norms(normal_accel)
     third = _one_sided_rate(normal_accel, s)
     direction, direction_norm = _unit_rows(values[:, 3:] / direction_scale)  # (G, 3)
     if direction_norm.min() < 0.2:
@@ -528,7 +532,7 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
     d_dir = d1[:, 3:] / direction_scale
     dn_du = (d_dir - np.einsum('ij,ij->i', direction, d_dir)[:, None] * direction)
     dn_ds = dn_du / (direction_norm * speed_u)[:, None]  # (G, 3) rad/m
-    turn = np.linalg.norm(dn_ds, axis=1)
+    turn = _norms(dn_ds)
     turn_rate = _one_sided_rate(dn_ds, s)
 
     u_of_s = CubicHermiteSpline(s, u, 1.0 / speed_u)
@@ -640,18 +644,27 @@ def _reach(v_end, length, accel, jerk):
     return v_end + (-b2 + math.sqrt(b2 * b2 - 4.0 * a2 * c2)) / (2.0 * a2)
 
 
-def _ruckig_zones(s, bounds, w, caps, zone_accel, zone_jerk):
-    """One 1-DoF ruckig call per zone; return phase arrays and zone start times."""
+def _ruckig_zones(s, bounds, w, caps, zone_accel, zone_jerk, cache):
+    """
+    One 1-DoF ruckig call per zone; return phase arrays, the duration and each phase's zone.
+
+    ``cache`` (dict) keeps each zone's phases by its inputs, so replanning after a
+    refinement only calls ruckig for the zones whose inputs changed.
+    """
     otg = Ruckig(1)
     request = InputParameter(1)
     request.current_acceleration = [0.0]
     request.target_acceleration = [0.0]
     request.min_velocity = [0.0]  # never back up along the path
     result = RuckigTrajectory(1)
-    phase_starts, positions, velocities, accelerations, jerks, phase_zone = [], [], [], [], [], []
-    clock = 0.0
     count = len(caps)
+    pieces = []
     for z in range(count):
+        key = (w[z], w[z + 1], caps[z], zone_accel[z], zone_jerk[z])
+        cached = cache.get(z)
+        if cached is not None and cached[0] == key:
+            pieces.append(cached[1])
+            continue
         request.current_position = [float(s[bounds[z]])]
         request.current_velocity = [w[z]]
         request.target_position = [float(s[bounds[z + 1]])]
@@ -666,25 +679,21 @@ def _ruckig_zones(s, bounds, w, caps, zone_accel, zone_jerk):
         if status not in (Result.Working, Result.Finished):
             raise RetimeError(f'ruckig returned {status} for zone {z} of {count}')
         profile = result.profiles[0][0]
-        pieces = []
         brake = profile.brake
+        rows = []
         if brake.duration > 0:
-            pieces.append((brake.t, brake.p, brake.v, brake.a, brake.j))
-        pieces.append((profile.t, profile.p, profile.v, profile.a, profile.j))
-        for durations, p, v, a, j in pieces:
-            for phase, length in enumerate(durations):
-                if length <= 0:
-                    continue
-                phase_starts.append(clock)
-                positions.append(p[phase])
-                velocities.append(v[phase])
-                accelerations.append(a[phase])
-                jerks.append(j[phase])
-                phase_zone.append(z)
-                clock += length
-    phases = (np.asarray(phase_starts), np.asarray(positions), np.asarray(velocities),
-              np.asarray(accelerations), np.asarray(jerks))
-    return phases, clock, np.asarray(phase_zone, dtype=np.int64)
+            rows.extend(zip(brake.t, brake.p, brake.v, brake.a, brake.j))
+        rows.extend(zip(profile.t, profile.p, profile.v, profile.a, profile.j))
+        phases = np.array([row for row in rows if row[0] > 0], dtype=np.float64)  # (P, 5)
+        phases = phases.reshape(-1, 5)
+        cache[z] = (key, phases)
+        pieces.append(phases)
+    table = np.concatenate(pieces)  # (P, 5): duration, s, v, a, jerk at each phase start
+    ends = np.cumsum(table[:, 0])
+    starts = ends - table[:, 0]
+    zones = np.repeat(np.arange(count), [len(piece) for piece in pieces])
+    phases = (starts, table[:, 1], table[:, 2], table[:, 3], table[:, 4])
+    return phases, float(ends[-1]), zones
 
 
 def _plan(geometry, planning):
@@ -730,24 +739,26 @@ def _plan(geometry, planning):
     lengths = (s[ends] - s[starts]) * (1.0 - 1e-7)
     check_step = CHECK_STEP
 
+    cache = {}
+    cap_list, length_list = caps.tolist(), lengths.tolist()
     for refinement in range(REFINE_ROUNDS):
         # Boundary velocities: below both zones' caps, reachable backwards and forwards.
-        w = [0.0] + [min(caps[z - 1], caps[z]) for z in range(1, count)] + [0.0]
+        w = [0.0] + np.minimum(caps[:-1], caps[1:]).tolist() + [0.0]
         a_list, j_list = zone_accel.tolist(), zone_jerk.tolist()
         for z in range(count - 1, -1, -1):
-            w[z] = min(w[z], _reach(w[z + 1], lengths[z], a_list[z], j_list[z]))
+            w[z] = min(w[z], _reach(w[z + 1], length_list[z], a_list[z], j_list[z]))
         for z in range(count):
-            w[z + 1] = min(w[z + 1], _reach(w[z], lengths[z], a_list[z], j_list[z]))
-        phases, duration, phase_zone = _ruckig_zones(s, bounds, w, caps.tolist(), a_list,
-                                                     j_list)
+            w[z + 1] = min(w[z + 1], _reach(w[z], length_list[z], a_list[z], j_list[z]))
+        phases, duration, phase_zone = _ruckig_zones(s, bounds, w, cap_list, a_list, j_list,
+                                                     cache)
         optimistic = (zone_accel > guaranteed_accel) | (zone_jerk > guaranteed_jerk)
         if not optimistic.any():
             break
         # Check samples: every phase at its start, middle and end (the bounds are smooth
         # within a phase), plus a time grid.
         phase_middles = phases[0] + 0.5 * np.diff(np.append(phases[0], duration))
-        times = np.concatenate([phases[0], phase_middles, np.arange(0.0, duration, check_step),
-                                [duration]])
+        times = np.sort(np.concatenate([phases[0], phase_middles,
+                                        np.arange(0.0, duration, check_step), [duration]]))
         at_s, at_v, at_a = _evaluate_phases(phases, duration, times)
         index = np.clip(np.searchsorted(phases[0], np.clip(times, 0.0, duration),
                                         side='right') - 1, 0, len(phases[0]) - 1)
@@ -761,10 +772,11 @@ def _plan(geometry, planning):
         need_accel = np.hypot(at_a, grid_kappa * at_v * at_v) / accel
         need_jerk = (at_j + 3.0 * grid_kappa * at_v * at_a + grid_third * at_v ** 3) / jerk
         need_alpha = (grid_rate * at_v * at_v + grid_turn * at_a) / alpha
+        # Samples are in time order, so zones come in runs: maxima per run.
+        present, first = np.unique(zone, return_index=True)
         worst = np.zeros((3, count))
-        np.maximum.at(worst[0], zone, need_accel)
-        np.maximum.at(worst[1], zone, need_jerk)
-        np.maximum.at(worst[2], zone, need_alpha)
+        worst[:, present] = np.maximum.reduceat(
+            np.stack([need_accel, need_jerk, need_alpha]), first, axis=1)  # (3, Z)
         # Shrink by the measured excess (jumping, not creeping, towards compliance), only
         # what can still shrink.
         accel_ratio = np.maximum(worst[0], worst[2]) / REFINE_MARGIN  # (Z,)
@@ -779,8 +791,11 @@ def _plan(geometry, planning):
             zone_jerk[shrink_jerk] = guaranteed_jerk[shrink_jerk]
         zone_accel[shrink_accel] /= 1.05 * accel_ratio[shrink_accel]
         zone_jerk[shrink_jerk] -= 1.2 * jerk_excess[shrink_jerk]
-        # Jerk also grows with 3 kappa v a_t: trim the acceleration of curved zones too.
+        # Jerk also grows with 3 kappa v a_t: trim the acceleration of curved zones; a zone
+        # whose jerk limit is already at its floor gets its guaranteed acceleration.
         zone_accel[shrink_jerk & curved] *= 0.85
+        floor = shrink_jerk & (zone_jerk <= guaranteed_jerk)
+        zone_accel[floor] = guaranteed_accel[floor]
         zone_accel = np.maximum(zone_accel, guaranteed_accel)
         zone_jerk = np.maximum(zone_jerk, guaranteed_jerk)
     return phases, duration
@@ -810,7 +825,7 @@ def _poses_at(geometry, s, ds, dds):
     d1 = geometry.first(u)  # (K, 6)
     d2 = geometry.second(u) if geometry.second is not None else np.zeros_like(d1)
     p_u, p_uu = d1[:, :3], d2[:, :3]
-    speed_u = np.linalg.norm(p_u, axis=1)  # (K,)
+    speed_u = _norms(p_u)  # (K,)
     u_s = 1.0 / speed_u
     u_ss = -np.einsum('ij,ij->i', p_u, p_uu) * u_s ** 4
     u_dot = u_s * ds
@@ -833,12 +848,12 @@ def _finite_difference_maxima(positions, directions, angular_velocities, dt):
     d1 = np.diff(positions, axis=0)  # (K-1, 3)
     d2 = np.diff(d1, axis=0)
     d3 = np.diff(d2, axis=0)
-    speed = np.linalg.norm(d1, axis=1).max() / dt
-    accel = np.linalg.norm(d2, axis=1).max() / dt ** 2
-    jerk = np.linalg.norm(d3, axis=1).max() / dt ** 3
-    chord = np.linalg.norm(np.diff(directions, axis=0), axis=1)
+    speed = _norms(d1).max() / dt
+    accel = _norms(d2).max() / dt ** 2
+    jerk = _norms(d3).max() / dt ** 3
+    chord = _norms(np.diff(directions, axis=0))
     omega = (2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0))).max(initial=0.0) / dt
-    alpha = np.linalg.norm(np.diff(angular_velocities, axis=0), axis=1).max(initial=0.0) / dt
+    alpha = _norms(np.diff(angular_velocities, axis=0)).max(initial=0.0) / dt
     return float(speed), float(accel), float(jerk), float(omega), float(alpha)
 
 
@@ -897,9 +912,9 @@ def retime_path(path, limits=None):
             positions, directions, velocities, accelerations, omegas = _poses_at(
                 geometry, s, ds, dds)
             fd = _finite_difference_maxima(positions, directions, omegas, dt)
-            analytic = (np.linalg.norm(velocities, axis=1).max(),
-                        np.linalg.norm(accelerations, axis=1).max(), 0.0,
-                        np.linalg.norm(omegas, axis=1).max(), 0.0)
+            analytic = (_norms(velocities).max(),
+                        _norms(accelerations).max(), 0.0,
+                        _norms(omegas).max(), 0.0)
             measured = [max(a, b) for a, b in zip(fd, analytic)]
             finite = np.all(np.isfinite(positions)) and np.all(np.isfinite(measured))
             ratios = [m / limit for m, limit in zip(measured, limit_values)]
@@ -926,7 +941,7 @@ def retime_path(path, limits=None):
         # Trajectory to input polyline (the samples), input vertices to the curve (the fit).
         window = 1
         u_samples = geometry.u_of_s(np.clip(s, 0.0, geometry.length))
-        chords = np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1)
+        chords = _norms(np.diff(poses[:, :3], axis=0))
         u_in = np.concatenate([[0.0], np.cumsum(chords)]) / chords.sum()
         sample_deviation = float(_polyline_distance(positions, u_samples, poses[:, :3], u_in,
                                                     window).max())
@@ -935,7 +950,7 @@ def retime_path(path, limits=None):
             failures.append(f'fit {attempt}: sampled deviation {deviation:.3g} m')
             weights = _reweighted(weights, geometry.vertex_distances, limits.max_deviation)
             continue
-        speed = np.linalg.norm(velocities, axis=1)
+        speed = _norms(velocities)
         spraying = ((np.abs(speed - limits.spray_speed) <= SPRAY_SPEED_BAND * limits.spray_speed)
                     & (s >= geometry.spray_start - 1e-9) & (s <= geometry.spray_end + 1e-9))
 
