@@ -9,9 +9,9 @@ model:
   test_waypoints: 384
   encoder:
     set_abstraction:
-      - {num_centroids: 512, radius: 0.2, num_neighbours: 32, channels: [32, 32, 64]}
-      - {num_centroids: 256, radius: 0.3, num_neighbours: 32, channels: [64, 64, 128]}
-      - {num_centroids: 64, radius: 0.6, num_neighbours: 32, channels: [128, 128, 256]}
+      - {num_centroids: 512, radius: 0.2, num_neighbours: 16, channels: [32, 64]}
+      - {num_centroids: 256, radius: 0.3, num_neighbours: 16, channels: [64, 128]}
+      - {num_centroids: 64, radius: 0.6, num_neighbours: 16, channels: [128, 256]}
     propagation:
       - [256, 128]
     norm: layer

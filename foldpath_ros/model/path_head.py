@@ -25,6 +25,9 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
+# Floats per cache block of the inference path (1 MiB of float32 activations per buffer).
+INFERENCE_BLOCK_FLOATS = 1 << 18
+
 
 def _sine_init(linear, fan_in, omega0, is_first):
     """Siren initialisation: U(-1/fan_in, 1/fan_in) first, U(+-sqrt(6/fan_in)/w0) after."""
@@ -51,6 +54,64 @@ class PathActivation(nn.Module):
             return torch.sin(self.omega0 * z)
         scale = z.detach().abs() + 1.0  # finer's variable period, no gradient through it
         return torch.sin(self.omega0 * scale * z)
+
+    def forward_inplace_(self, z, scratch=None):
+        """
+        Apply the activation to ``z`` in place where possible and return the result.
+
+        For inference only (autograd off): same values as :meth:`forward`, fewer temporaries.
+        ``scratch`` (shaped like ``z``) is reused for finer's ``|z|`` when given.
+        """
+        if self.kind == 'relu':
+            return self.norm(z.relu_())
+        if self.kind == 'finer':
+            magnitude = z.abs() if scratch is None else torch.abs(z, out=scratch)
+            z.addcmul_(z, magnitude)  # (|z| + 1) z
+        return z.mul_(self.omega0).sin_()
+
+
+class _ModulatedSine(torch.autograd.Function):
+    """
+    ``h * sin(w0 g(z))`` with ``g(z) = z`` (siren) or ``(|z| + 1) z``, scale detached (finer).
+
+    One autograd node instead of five or six, fewer full-size temporaries in forward and
+    backward; ``z`` is [B, N, T, H], ``h`` broadcasts against it ([B, N, 1, H]).
+    """
+
+    @staticmethod
+    def forward(ctx, z, h, omega0, finer):
+        sine = z.abs().add_(1.0).mul_(z) if finer else z.clone()  # g(z), (B, N, T, H)
+        sine.mul_(omega0).sin_()
+        ctx.save_for_backward(z, h, sine)
+        ctx.omega0, ctx.finer = omega0, finer
+        return sine * h
+
+    @staticmethod
+    def backward(ctx, grad):
+        z, h, sine = ctx.saved_tensors
+        grad_h = None
+        if ctx.needs_input_grad[1]:
+            product = grad * sine  # (B, N, T, H)
+            dims = [d for d in range(grad.dim()) if h.shape[d] == 1 and grad.shape[d] != 1]
+            grad_h = product.sum(dim=dims, keepdim=True) if dims else product
+        grad_z = None
+        if ctx.needs_input_grad[0]:
+            if ctx.finer:
+                scale = z.abs().add_(1.0)  # (|z| + 1), treated as a constant
+                grad_z = torch.mul(scale, z).mul_(ctx.omega0).cos_().mul_(scale)
+            else:
+                grad_z = torch.mul(z, ctx.omega0).cos_()
+            grad_z.mul_(grad).mul_(h * ctx.omega0)
+        return grad_z, grad_h, None, None
+
+
+def modulated_activation(act, z, hidden):
+    """Return ``hidden * act(z)`` for z [B, N, T, H], hidden [B, N, 1, H], any grad mode."""
+    if not torch.is_grad_enabled():
+        return act.forward_inplace_(z).mul_(hidden)
+    if act.kind == 'relu':
+        return act(z) * hidden
+    return _ModulatedSine.apply(z, hidden, act.omega0, act.kind == 'finer')
 
 
 def split_pose(raw):
@@ -113,17 +174,52 @@ class ImplicitPathHead(nn.Module):
         return self._forward_concat(prototypes, s)
 
     def _forward_modulated(self, prototypes, s):
+        if not torch.is_grad_enabled():
+            return self._forward_modulated_inference(prototypes, s)
         hidden = F.relu(self.modulations[0](prototypes))  # (B, N, H)
         x = self.activations[0](self.layers[0](s)) * hidden.unsqueeze(2)  # (B, N, T, H)
         for modulation, layer, act in zip(self.modulations[1:], self.layers[1:],
                                           self.activations[1:]):
             hidden = F.relu(modulation(torch.cat([hidden, prototypes], dim=-1)))  # (B, N, H)
-            x = act(layer(x)) * hidden.unsqueeze(2)  # (B, N, T, H)
+            x = modulated_activation(act, layer(x), hidden.unsqueeze(2))  # (B, N, T, H)
         return split_pose(self.output(x))  # (B, N, T, 6)
 
+    def _forward_modulated_inference(self, prototypes, s):
+        """
+        Compute the same values as the autograd path, cache-blocked over the queries.
+
+        Queries are processed a few at a time so that each block's [B, n, T, H] activations
+        (about ``INFERENCE_BLOCK_FLOATS`` floats) stay in cache through the matmul and the
+        in-place activation passes; three block buffers are reused throughout.
+        """
+        hiddens = [F.relu(self.modulations[0](prototypes))]  # (B, N, H) per block
+        for modulation in self.modulations[1:]:
+            hiddens.append(F.relu(modulation(torch.cat([hiddens[-1], prototypes], dim=-1))))
+        first = self.activations[0](self.layers[0](s))  # (B or 1, 1, T, H)
+        batch, queries, width = hiddens[0].shape
+        steps = first.shape[2]
+        block = max(1, min(queries, INFERENCE_BLOCK_FLOATS // (batch * steps * width)))
+        poses = prototypes.new_empty(batch, queries, steps, 6)
+        buffers = [prototypes.new_empty(batch * block * steps * width) for _ in range(3)]
+        for start in range(0, queries, block):
+            stop = min(queries, start + block)
+            shape = (batch, stop - start, steps, width)
+            size = batch * (stop - start) * steps * width
+            x, spare, scratch = (buffer[:size].view(shape) for buffer in buffers)
+            torch.mul(first, hiddens[0][:, start:stop].unsqueeze(2), out=x)  # (B, n, T, H)
+            for layer, act, hidden in zip(self.layers[1:], self.activations[1:], hiddens[1:]):
+                z = torch.addmm(layer.bias, x.view(-1, width), layer.weight.t(),
+                                out=spare.view(-1, width)).view(shape)  # (B, n, T, H)
+                z = act.forward_inplace_(z, scratch).mul_(hidden[:, start:stop].unsqueeze(2))
+                x, spare = z, x
+            poses[:, start:stop] = self.output(x)  # (B, n, T, 6)
+        return split_pose(poses)  # (B, N, T, 6)
+
     def _forward_concat(self, prototypes, s):
+        inplace = not torch.is_grad_enabled()
         code = self.code_proj(prototypes)  # (B, N, D)
         x = s
         for code_layer, layer, act in zip(self.code_layers, self.layers, self.activations):
-            x = act(layer(x) + code_layer(code).unsqueeze(2))  # (B, N, T, H)
+            z = layer(x) + code_layer(code).unsqueeze(2)  # (B, N, T, H)
+            x = act.forward_inplace_(z) if inplace else act(z)
         return split_pose(self.output(x))  # (B, N, T, 6)

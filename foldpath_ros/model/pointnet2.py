@@ -63,11 +63,17 @@ def farthest_point_sample(points, num_samples):
 
 
 def gather_points(values, indices):
-    """Gather rows of ``values`` ``[B, N, C]`` at ``indices`` ``[B, ...]`` -> ``[B, ..., C]``."""
-    batch = values.shape[0]
-    flat = indices.reshape(batch, -1)  # (B, M)
-    gathered = torch.gather(values, 1, flat.unsqueeze(-1).expand(-1, -1, values.shape[-1]))
-    return gathered.reshape(*indices.shape, values.shape[-1])  # (B, ..., C)
+    """
+    Gather rows of ``values`` [B, N, C] at ``indices`` [B, ...] -> [B, ..., C].
+
+    One ``index_select`` on the flattened batch (cheaper forward and backward than
+    ``torch.gather`` with an expanded index).
+    """
+    batch, num_points, channels = values.shape
+    offsets = torch.arange(batch, device=indices.device).view(batch, *([1] * (indices.dim() - 1)))
+    flat = (indices + offsets * num_points).reshape(-1)  # (B * M,)
+    gathered = values.reshape(batch * num_points, channels).index_select(0, flat)
+    return gathered.view(*indices.shape, channels)  # (B, ..., C)
 
 
 def squared_distances(queries, points):
@@ -81,19 +87,52 @@ def squared_distances(queries, points):
     return (inner + queries.square().sum(-1, keepdim=True)).clamp_min_(0.0)
 
 
-def ball_query(centroids, points, radius, num_neighbours):
+def ball_query_torch(centroids, points, radius, num_neighbours):
     """
-    Return neighbour indices ``[B, S, K]`` of each centroid among ``points`` [B, N, 3].
+    Return neighbour indices [B, S, K] of each centroid among ``points`` [B, N, 3] (torch).
 
     The K nearest points within ``radius`` (``topk`` on the distance row, no full sort),
     nearest first; slots with no point inside the ball repeat the nearest point (the centroid
-    itself when it belongs to ``points``). ``K`` is capped at ``N``.
+    itself when it belongs to ``points``). K is capped at N.
     """
     distance = squared_distances(centroids, points)  # (B, S, N)
     k = min(num_neighbours, points.shape[1])
     nearest_distance, indices = distance.topk(k, dim=-1, largest=False, sorted=True)  # (B,S,K)
     outside = nearest_distance > radius * radius
     return torch.where(outside, indices[..., :1].expand_as(indices), indices)
+
+
+def ball_query_kdtree(centroids, points, radius, num_neighbours):
+    """
+    Return the same neighbour indices as :func:`ball_query_torch`, from a KD-tree per cloud.
+
+    ``scipy.spatial.cKDTree`` visits only nearby points instead of all S x N pairs; CPU only.
+    """
+    from scipy.spatial import cKDTree
+
+    batch, num_points, _ = points.shape
+    k = min(num_neighbours, num_points)
+    centroid_array = centroids.detach().numpy()
+    point_array = points.detach().numpy()
+    out = np.empty((batch, centroids.shape[1], k), dtype=np.int64)
+    for b in range(batch):
+        _, found = cKDTree(point_array[b]).query(centroid_array[b], k=k,
+                                                 distance_upper_bound=radius)
+        found = found.reshape(centroids.shape[1], k)  # (S, K); N marks "no point in the ball"
+        out[b] = np.where(found == num_points, found[:, :1], found)
+    return torch.from_numpy(out)
+
+
+def ball_query(centroids, points, radius, num_neighbours):
+    """
+    Return neighbour indices [B, S, K]: the K nearest ``points`` within ``radius``.
+
+    Nearest first, empty slots repeat the nearest point. Uses the KD-tree on the CPU and the
+    ``topk`` search elsewhere; both give the same indices up to exact distance ties.
+    """
+    if points.device.type == 'cpu':
+        return ball_query_kdtree(centroids, points, radius, num_neighbours)
+    return ball_query_torch(centroids, points, radius, num_neighbours)
 
 
 def three_nn_interpolate(target_points, source_points, source_features):
@@ -127,9 +166,10 @@ class SetAbstraction(nn.Module):
     """
     FPS centroids, ball-query grouping, shared MLP on [offset / radius; feature], max-pool.
 
-    The first linear layer is split: its feature part runs once per source point before
-    grouping (``N`` rows instead of ``S*K``), its offset part per neighbour; the sum equals the
-    textbook linear layer on the concatenation.
+    The first linear layer ``W [(p_j - c) / r; f_j] + b`` is computed as
+    ``(W_p p_j / r + W_f f_j)`` once per source point, gathered per neighbour, minus
+    ``W_p c / r`` once per centroid: the textbook result at ``N`` rows of matmul instead of
+    ``S * K``, and no offset tensor.
     """
 
     def __init__(self, num_centroids, radius, num_neighbours, in_channels, channels, norm):
@@ -153,14 +193,14 @@ class SetAbstraction(nn.Module):
         centroids = gather_points(points, centre_index)  # (B, S, 3)
         neighbour_index = ball_query(centroids, points, self.radius,
                                      self.num_neighbours)  # (B, S, K)
-        offsets = (gather_points(points, neighbour_index)
-                   - centroids.unsqueeze(2)) / self.radius  # (B, S, K, 3)
-        hidden = self.offset_proj(offsets)  # (B, S, K, C1)
+        weight = self.offset_proj.weight / self.radius  # (C1, 3)
+        per_point = points @ weight.t()  # (B, N, C1)
         if self.feature_proj is not None:
-            projected = self.feature_proj(features)  # (B, N, C1)
-            hidden = hidden + gather_points(projected, neighbour_index)  # (B, S, K, C1)
+            per_point = per_point + self.feature_proj(features)  # (B, N, C1)
+        per_centroid = self.offset_proj.bias - centroids @ weight.t()  # (B, S, C1)
+        hidden = gather_points(per_point, neighbour_index) + per_centroid.unsqueeze(2)
         hidden = self.mlp(self.first_tail(hidden))  # (B, S, K, Cout)
-        return centroids, hidden.amax(dim=2)  # (B, S, 3), (B, S, Cout)
+        return centroids, hidden.max(dim=2).values  # (B, S, 3), (B, S, Cout)
 
 
 class FeaturePropagation(nn.Module):
