@@ -176,11 +176,25 @@ class SetCriterion:
             ``confidences`` are logits (numerically stable focal loss).
 
         """
+        batch_idx, query_idx, _ = match.batch_indices()
+        return self.matched(poses[batch_idx, query_idx], confidences, targets, match,
+                            normalizer, logits)  # (M, T, 6) matched poses
+
+    def matched(self, matched_pred, confidences, targets, match, normalizer=None,
+                logits=False):
+        """
+        Return :class:`LossTerms` given only the matched queries' poses.
+
+        ``matched_pred`` is ``(M, T, 6)``, row ``k`` the poses of pair ``k`` of
+        ``match.batch_indices()``; the other arguments are those of :meth:`__call__`. The
+        training loop uses this to run the path head for matched queries only: the unmatched
+        ones get no path loss, so their poses are never needed for the gradient.
+        """
         batch_idx, query_idx, target_idx = match.batch_indices()
         num_matched = int(batch_idx.numel())
         if normalizer is None:
             normalizer = float(max(num_matched, 1))
-        matched_pred = poses[batch_idx, query_idx]  # (M, T, 6)
+        poses = matched_pred
         matched_gt = targets.paths[batch_idx, target_idx].to(poses.dtype)  # (M, T, 6)
         distance = torch.linalg.vector_norm(
             matched_pred[..., :3] - matched_gt[..., :3], dim=-1)  # (M, T)

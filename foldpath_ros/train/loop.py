@@ -64,11 +64,19 @@ class TrainConfig:
     # How s is drawn each step: 'uniform' (sorted U[-1, 1], the paper's choice),
     # 'equispaced' (linspace), 'noisy' (equispaced + U(-half spacing, +half spacing)).
     s_sampling: str = 'uniform'
-    # T follows the longest GT path of the batch: T = clamp(ceil(length_m / spacing), t_min,
-    # t_max). None disables it (T = model.train_waypoints every step).
+    # T follows the longest GT path of the batch: T = clamp(ceil(length_m / spacing) + 1,
+    # t_min, t_max). None disables it (T = model.train_waypoints every step). The cap keeps
+    # the CPU cost (linear in T) bounded: procedural rasters run to tens of metres, and with
+    # s drawn afresh every step the U-turns are sampled across steps even when one step's
+    # spacing exceeds 3 cm.
     waypoint_spacing_m: float = 0.03
     t_min: int = 32
-    t_max: int = 128
+    t_max: int = 64
+    # Match on this many of the T samples (evenly picked, ends included) with the path head
+    # run for every query without gradient, then run the head with gradient for the matched
+    # queries only (their poses are all the path loss needs). None: paper-exact (head on every
+    # query at all T, matching on all T).
+    match_waypoints: int = 16
     # Loss settings (see foldpath_ros.train.criterion).
     points_weight: float = 1.0
     confidence_weight: float = 1.0
@@ -111,7 +119,7 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f'train.{name} must be a positive integer, got {value!r}')
-        for name in ('max_steps', 'eval_every'):
+        for name in ('max_steps', 'eval_every', 'match_waypoints'):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or value <= 0):
                 raise ValueError(f'train.{name} must be a positive integer or null, '
@@ -220,6 +228,60 @@ def collate(items):
 
 def _identity_collate(items):
     return items
+
+
+class TrainingForward(torch.nn.Module):
+    """
+    One training forward pass: prediction, matching and loss terms (what DDP wraps).
+
+    With ``match_waypoints`` set, the path head first runs without gradient for all ``N``
+    queries at ``match_waypoints`` of the ``T`` values of ``s``; the Hungarian matching uses
+    those, and the path head then runs with gradient for the matched queries only, at all
+    ``T``. The gradient equals the full computation's for the same matching (unmatched
+    queries get no path loss); only the matching cost is computed on fewer samples.
+    """
+
+    def __init__(self, model, criterion, match_waypoints=None):
+        """Wrap ``model`` (a FoldPath) and ``criterion`` (a SetCriterion)."""
+        super().__init__()
+        self.model = model
+        self.criterion = criterion
+        self.match_waypoints = match_waypoints
+
+    def forward(self, points, s, targets, normalizer=None):
+        """
+        Return ``(LossTerms, Match)`` for ``points (B, P, 3)``, ``s (T,)`` and PathTargets.
+
+        ``targets.paths`` is ``(B, G, T, 6)`` at the same ``s``.
+        """
+        steps = s.shape[-1]
+        if self.match_waypoints is None or steps <= self.match_waypoints:
+            poses, logits = self.model(points, s, confidence_logits=True)  # (B, N, T, 6)
+            match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
+            return self.criterion(poses, logits, targets, match, normalizer, logits=True), \
+                match
+        model = self.model
+        prototypes = model.prototypes(points)  # (B, N, C)
+        logits = model.confidence_head(prototypes)  # (B, N)
+        picks = torch.linspace(0, steps - 1, self.match_waypoints).round().long()  # (Tm,)
+        with torch.no_grad():
+            coarse = model.head(prototypes, s[picks])  # (B, N, Tm, 6)
+        match = hungarian_match(coarse[..., :3], targets.paths[:, :, picks, :3], targets.mask)
+        batch_idx, query_idx, _ = match.batch_indices()
+        count = int(batch_idx.numel())
+        if count:
+            selected = prototypes[batch_idx, query_idx].unsqueeze(1)  # (M, 1, C)
+            matched = model.head(selected, s.expand(count, steps))[:, 0]  # (M, T, 6)
+            terms = self.criterion.matched(matched, logits, targets, match, normalizer,
+                                           logits=True)
+        else:
+            # Nothing to match on this rank: still touch the head (zero weight) so every
+            # parameter takes part in the backward pass, as DDP requires.
+            unused = model.head(prototypes[:1, :1], s[:2]).sum() * 0.0
+            terms = self.criterion.matched(prototypes.new_zeros(0, steps, 6), logits, targets,
+                                           match, normalizer, logits=True)
+            terms.total = terms.total + unused
+        return terms, match
 
 
 # --------------------------------------------------------------------------- data sources
@@ -424,8 +486,10 @@ class Trainer:
 
         torch.manual_seed(config.seed)  # identical initial weights on every rank
         self.model = FoldPath(model_config).to(self.dist.device)
+        # fused Adam: one kernel over all parameters; the per-tensor default costs more than
+        # the whole backward pass of the small model on a CPU.
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr,
-                                          weight_decay=config.weight_decay)
+                                          weight_decay=config.weight_decay, fused=True)
         self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
             self.optimizer, T_max=max(self.total_steps, 1), eta_min=config.lr_min)
         self.step = 0
@@ -441,12 +505,12 @@ class Trainer:
                                  '--resume to continue it or choose another --out')
             self._write_run_config()
             (self.out_dir / 'metrics.jsonl').write_text('')
-        self.net = self.model
+        self.net = TrainingForward(self.model, self.criterion, config.match_waypoints)
         if self.dist.world > 1:
             from torch.nn.parallel import DistributedDataParallel
 
             self.net = DistributedDataParallel(
-                self.model, device_ids=None if self.dist.device == 'cpu' else [self.dist.device])
+                self.net, device_ids=None if self.dist.device == 'cpu' else [self.dist.device])
 
     # ------------------------------------------------------------------ run folder
 
@@ -557,11 +621,11 @@ class Trainer:
                      for item in items]
         return items
 
-    def _losses(self, net, items, s, normalizer=None):
+    def _losses(self, items, s, normalizer=None):
         batch = collate(items)
         points = batch['points'].to(self.dist.device)  # (B, P, 3)
-        poses, logits = net(points, s.to(self.dist.device),
-                            confidence_logits=True)  # (B, N, T, 6), (B, N)
+        poses, logits = self.model(points, s.to(self.dist.device),
+                                   confidence_logits=True)  # (B, N, T, 6), (B, N)
         targets = build_targets(batch['paths'], s)
         targets.paths = targets.paths.to(self.dist.device)  # (B, G, T, 6)
         match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
@@ -586,13 +650,17 @@ class Trainer:
         # dividing by it / world makes DDP's averaged gradient the global-batch gradient.
         (global_count,) = _all_reduce([local_count], _sum_op(), self.dist)
         normalizer = max(global_count, 1.0) / self.dist.world
-        terms, *_ = self._losses(self.net, items, s, normalizer)
+        batch = collate(items)
+        targets = build_targets(batch['paths'], s)
+        targets.paths = targets.paths.to(self.dist.device)  # (B, G, T, 6)
+        terms, _ = self.net(batch['points'].to(self.dist.device), s.to(self.dist.device),
+                            targets, normalizer)
         self.optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
         grad_norm = None
         if self.config.grad_clip > 0:
-            grad_norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(),
-                                                             self.config.grad_clip))
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(
+                self.model.parameters(), self.config.grad_clip, foreach=True))
         self.optimizer.step()
         self.scheduler.step()
         self.step = step
@@ -633,7 +701,7 @@ class Trainer:
             num_waypoints = waypoints_for_length(longest_path_m(items), self.config,
                                                  self.model_config.train_waypoints)
             s = torch.linspace(-1.0, 1.0, num_waypoints)
-            terms, poses, confidences, targets, match = self._losses(self.model, items, s)
+            terms, poses, confidences, targets, match = self._losses(items, s)
             weight = max(terms.num_matched, 1)  # undo the per-batch normalisation
             matched_total += weight
             for key, value in terms.as_floats().items():
