@@ -27,3 +27,29 @@ model:
     activation: finer
     conditioning: modulation
     omega0: 30.0
+# Training (foldpath_ros.train.loop.TrainConfig; `foldpath train` options and --set override it).
+# One model over all four categories on the streaming data (a fresh part every sample):
+# Adam 3e-4 -> 1e-8 cosine over max_steps, uniform random s, T following the longest GT path
+# (3 cm spacing) between 32 and 64, the paper's binary focal confidence target.
+train:
+  batch_size: 16
+  epochs: 200
+  max_steps: 12000
+  lr: 3.0e-4
+  lr_min: 1.0e-8
+  grad_clip: 1.0
+  s_sampling: uniform
+  waypoint_spacing_m: 0.03
+  t_min: 32
+  t_max: 64
+  match_waypoints: 16
+  confidence_target: binary
+  augment: {rotate_z: true, mirror_probability: 0.5, scale_range: [0.95, 1.05]}
+  categories: [cuboids, windows, shelves, containers]
+  stream_epoch_size: 2048
+  heldout_size: 64
+  log_every: 10
+  checkpoint_every: 250
+  checkpoint_minutes: 10.0
+  workers: 1
+  seed: 0

@@ -178,3 +178,60 @@ def test_two_process_gloo_matches_one_process(tmp_path):
     ddp = load_checkpoint(tmp_path / 'ddp' / 'last').model.state_dict()
     for name, tensor in one.items():
         assert torch.allclose(tensor, ddp[name], atol=1e-4), name
+
+
+def test_matched_only_head_gives_the_full_gradient():
+    from foldpath_ros.model.foldpath import FoldPath
+    from foldpath_ros.train.criterion import SetCriterion
+    from foldpath_ros.train.loop import collate, TrainingForward
+    from foldpath_ros.train.targets import build_targets
+
+    torch.manual_seed(3)
+    model = FoldPath(model_config_from_dict(TINY))
+    batch = collate(procedural_items(3))
+    s = torch.linspace(-1.0, 1.0, 20)
+    targets = build_targets(batch['paths'], s)
+    fast = TrainingForward(model, SetCriterion(), match_waypoints=6)
+    terms, match = fast(batch['points'], s, targets)
+    terms.total.backward()
+    fast_grads = {n: p.grad.clone() for n, p in model.named_parameters()}
+    model.zero_grad()
+    poses, logits = model(batch['points'], s, confidence_logits=True)  # the paper's way
+    full = SetCriterion()(poses, logits, targets, match, logits=True)  # same matching
+    full.total.backward()
+    assert full.total.item() == pytest.approx(terms.total.item(), rel=1e-5)
+    for name, parameter in model.named_parameters():
+        assert torch.allclose(parameter.grad, fast_grads[name], rtol=1e-4, atol=1e-6), name
+
+
+def test_cli_train_stop_and_resume(tmp_path, capsys):
+    import yaml
+
+    from foldpath_ros.cli import main
+
+    config = tmp_path / 'tiny.yaml'
+    config.write_text(yaml.safe_dump({'model': TINY, 'train': {
+        'batch_size': 2, 'max_steps': 4, 'stream_epoch_size': 4, 'log_every': 1,
+        'heldout_size': 1, 't_min': 8, 't_max': 16, 'workers': 0, 'lr': 1e-3}}))
+    out = tmp_path / 'run'
+    common = ['--categories', 'cuboids', '--no-progress', '--threads', '1']
+    assert main(['train', '--config', str(config), '--data', 'stream', '--out', str(out),
+                 '--stop-at-step', '2'] + common) == 0
+    assert 'continue with: foldpath train --out' in capsys.readouterr().out
+    assert main(['train', '--out', str(out), '--resume', '--no-progress']) == 0
+    records = read_metrics(out / 'metrics.jsonl')
+    assert [r['step'] for r in records if r['kind'] == 'train'] == [1, 2, 3, 4]
+    assert [r['step'] for r in records if r['kind'] == 'eval'] == [2, 4]
+    assert (out / 'loss_curve.png').is_file() and (out / 'best.safetensors').is_file()
+    assert load_checkpoint(out / 'last').metadata['step'] == 4
+    # bad input: a clear error and exit status 1, never a traceback
+    assert main(['train', '--out', str(tmp_path / 'nothing'), '--resume']) == 1
+    assert 'run_config.json not found' in capsys.readouterr().err
+    assert main(['train', '--out', str(out), '--resume', '--lr', '0.1']) == 1
+    assert 'keeps its settings' in capsys.readouterr().err
+    assert main(['train', '--config', str(config), '--data', 'stream', '--out',
+                 str(tmp_path / 'x'), '--set', 'no_such_field=1'] + common) == 1
+    assert 'unknown field' in capsys.readouterr().err
+    assert main(['train', '--config', str(config), '--data', str(tmp_path / 'missing'),
+                 '--out', str(tmp_path / 'y')] + common) == 1
+    assert 'not a folder' in capsys.readouterr().err
