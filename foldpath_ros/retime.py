@@ -102,6 +102,12 @@ UNIT_TOLERANCE = 1e-3
 MAX_DIRECTION_STEP = math.radians(135.0)
 # Refuse trajectories with more samples than this (a path that would take hours).
 MAX_SAMPLES = 2_000_000
+# Noise below these (m, rad) is not smoothed (interpolation is exact and fast).
+NOISE_FLOOR_POSITION = 1e-6
+NOISE_FLOOR_DIRECTION = math.radians(0.1)
+# FITPACK's knot search slows down sharply when nearly every pose needs a knot; at most this
+# fraction of the poses become knots (then the fit is the least-squares spline on them).
+MAX_KNOT_FRACTION = 0.5
 # Spline fits tried: the noise-derived smoothing, reweighted where the fit strays too far
 # from the input, and finally interpolation.
 FIT_ATTEMPTS = 4
@@ -399,6 +405,8 @@ class _Geometry:
 # Median of the Rayleigh distribution of |e_i - (e_i-1 + e_i+1) / 2| over two dimensions, for
 # independent noise of unit standard deviation per coordinate: sqrt(2 ln 2) * sqrt(1.5).
 _RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0)) * math.sqrt(1.5)
+# The same for third differences e_i+3 - 3 e_i+2 + 3 e_i+1 - e_i (variance 20 per coordinate).
+_RAYLEIGH_MEDIAN_THIRD = math.sqrt(2.0 * math.log(2.0)) * math.sqrt(20.0)
 
 
 def _noise_estimate(positions, directions):
@@ -406,9 +414,9 @@ def _noise_estimate(positions, directions):
     Robust noise estimates (m, rad) of a path, per coordinate: ``(sigma_p, sigma_d)``.
 
     The median distance of each interior deposition point from the chord of its neighbours
-    (and of each direction from its neighbours' mean) over the Rayleigh median: zero for a
-    clean, mostly straight raster, about the noise for a noisy one, larger on curved paths
-    (where the configured noise bound applies instead).
+    over the Rayleigh median: zero for a clean, mostly straight raster, about the noise for a
+    noisy one, larger on curved paths (where the configured noise bound applies instead).
+    Directions: the median norm of third differences (one per pose), likewise scaled.
     """
     if len(positions) < 3:
         return 0.0, 0.0
@@ -417,8 +425,11 @@ def _noise_estimate(positions, directions):
     offset = middle - before
     perpendicular = offset - np.einsum('ij,ij->i', offset, chord)[:, None] * chord
     sigma_p = float(np.median(_norms(perpendicular))) / _RAYLEIGH_MEDIAN
-    bend = directions[1:-1] - 0.5 * (directions[:-2] + directions[2:])
-    sigma_d = float(np.median(_norms(bend))) / _RAYLEIGH_MEDIAN
+    if len(directions) < 4:
+        return sigma_p, 0.0
+    # Directions (one per pose): third differences, blind to smooth turning of the gun.
+    jolt = directions[3:] - 3.0 * directions[2:-1] + 3.0 * directions[1:-2] - directions[:-3]
+    sigma_d = float(np.median(_norms(jolt))) / _RAYLEIGH_MEDIAN_THIRD
     return sigma_p, sigma_d
 
 
@@ -427,8 +438,12 @@ def _smoothing_spline(values, u, degree, factor, weights=None):
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')
         try:
+            nest = None
+            if factor > 0:
+                nest = max(2 * degree + 3, int(MAX_KNOT_FRACTION * len(u)) + degree + 1)
             ((knots, coefficients, degree), _), _, ier, _ = splprep(
-                list(values.T), w=weights, u=u, k=degree, s=factor, full_output=True, quiet=1)
+                list(values.T), w=weights, u=u, k=degree, s=factor, nest=nest, full_output=True,
+                quiet=1)
         except (ValueError, TypeError):
             return None
     if ier >= 10:
@@ -481,8 +496,8 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
     estimate_p, estimate_d = _noise_estimate(positions, poses[:, 3:])
     sigma_p = min(limits.position_noise, estimate_p)
     sigma_d = min(limits.direction_noise, estimate_d)
-    sigma_p = sigma_p if sigma_p > 1e-7 else 0.0
-    sigma_d = sigma_d if sigma_d > 1e-7 else 0.0
+    sigma_p = sigma_p if sigma_p > NOISE_FLOOR_POSITION else 0.0
+    sigma_d = sigma_d if sigma_d > NOISE_FLOOR_DIRECTION else 0.0
     degree = min(SPLINE_DEGREE, count - 1)
     position_spline = _smoothing_spline(positions, u_in, degree,
                                         smoothing * count * 3.0 * sigma_p ** 2, weights)
@@ -823,8 +838,11 @@ def _poses_at(geometry, s, ds, dds):
     u = np.clip(geometry.u_of_s(np.clip(s, 0.0, geometry.length)), 0.0, 1.0)  # (K,)
     values = geometry.spline(u)  # (K, 6)
     d1 = geometry.first(u)  # (K, 6)
-    d2 = geometry.second(u) if geometry.second is not None else np.zeros_like(d1)
-    p_u, p_uu = d1[:, :3], d2[:, :3]
+    p_u = d1[:, :3]
+    if geometry.second is not None:
+        p_uu = geometry.second.positions(u)  # (K, 3): directions need no second derivative
+    else:
+        p_uu = np.zeros_like(p_u)
     speed_u = _norms(p_u)  # (K,)
     u_s = 1.0 / speed_u
     u_ss = -np.einsum('ij,ij->i', p_u, p_uu) * u_s ** 4
