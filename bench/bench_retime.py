@@ -13,6 +13,7 @@ Run: ``python bench/bench_retime.py`` (targets: retiming <= 10 ms, ordering <= 5
 
 import argparse
 import math
+import os
 import statistics
 import time
 
@@ -51,14 +52,14 @@ def noisy(path, seed=0):
     return out
 
 
-def median_ms(function, repeats):
-    """Median wall time (ms) of ``function()`` over ``repeats`` runs after one warm-up."""
+def median_ms(function, repeats, clock=time.perf_counter):
+    """Median time (ms, ``clock``) of ``function()`` over ``repeats`` runs after a warm-up."""
     function()
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         function()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return 1e3 * statistics.median(times)
 
 
@@ -87,6 +88,7 @@ def bench_retime(repeats):
     for name, path in (('clean', clean), ('noisy', noisy(clean))):
         trajectory = retime_path(path, limits)
         ours = median_ms(lambda: retime_path(path, limits), repeats)
+        ours_cpu = median_ms(lambda: retime_path(path, limits), repeats, time.process_time)
         positions = path[:, :3]
         chords = np.linalg.norm(np.diff(positions, axis=0), axis=1)
         u = np.concatenate([[0.0], np.cumsum(chords)]) / chords.sum()
@@ -96,6 +98,7 @@ def bench_retime(repeats):
             splprep(list(positions.T), u=u, k=3, s=budget, quiet=1)
 
         fit_ms = median_ms(fit, repeats)
+        fit_cpu = median_ms(fit, repeats, time.process_time)
         otg, request, result = Ruckig(1), InputParameter(1), Trajectory(1)
         request.current_position, request.target_position = [0.0], [float(chords.sum())]
         request.max_velocity = [limits.spray_speed]
@@ -103,9 +106,10 @@ def bench_retime(repeats):
         request.max_jerk = [limits.max_jerk]
         ruckig_ms = median_ms(lambda: otg.calculate(request, result), repeats)
         fraction, spread = pass_uniformity(trajectory, 0.6, 0.025, 6, limits.spray_speed)
-        print(f'retime {name:5s} 384 poses: {ours:7.2f} ms median '
-              f'(x{ours / fit_ms:.1f} the spline fit alone, {fit_ms:.2f} ms; '
-              f'x{ours / ruckig_ms:.0f} one bare 1-DoF ruckig call, {1e3 * ruckig_ms:.1f} us)')
+        print(f'retime {name:5s} 384 poses: {ours:7.2f} ms median wall, {ours_cpu:.2f} ms CPU '
+              f'(x{ours / fit_ms:.1f} / x{ours_cpu / fit_cpu:.1f} the spline fit of the '
+              f'positions alone, {fit_ms:.2f} / {fit_cpu:.2f} ms; one bare 1-DoF ruckig call '
+              f'{1e3 * ruckig_ms:.1f} us)')
         print(f'    duration {trajectory.duration:.2f} s ({len(trajectory.t)} samples), '
               f'max speed {trajectory.max_speed:.4f} m/s, acc {trajectory.max_acceleration:.3f}'
               f' m/s^2, jerk {trajectory.max_jerk:.2f} m/s^3, angular '
@@ -130,12 +134,17 @@ def bench_ordering(repeats):
     home = np.zeros(3)
     ours = median_ms(lambda: order_paths(paths), repeats)
     greedy = median_ms(lambda: _nearest_neighbour(starts, ends, home), repeats)
+    ours_cpu = median_ms(lambda: order_paths(paths), repeats, time.process_time)
+    greedy_cpu = median_ms(lambda: _nearest_neighbour(starts, ends, home), repeats,
+                           time.process_time)
     order = order_paths(paths)
     nn_transit = _legs(*_nearest_neighbour(starts, ends, home), starts, ends, home,
                        False).sum()
-    print(f'order 40 paths: {ours:.2f} ms median (x{ours / greedy:.1f} nearest neighbour '
-          f'alone, {greedy:.2f} ms); transit {order.transit_distance:.3f} m vs nearest '
-          f'neighbour {nn_transit:.3f} m, query order {order.query_transit_distance:.3f} m')
+    print(f'order 40 paths: {ours:.2f} ms median wall, {ours_cpu:.2f} ms CPU '
+          f'(x{ours / greedy:.1f} / x{ours_cpu / greedy_cpu:.1f} nearest neighbour alone, '
+          f'{greedy:.2f} / {greedy_cpu:.2f} ms); transit {order.transit_distance:.3f} m vs '
+          f'nearest neighbour {nn_transit:.3f} m, query order '
+          f'{order.query_transit_distance:.3f} m')
 
 
 def main():
@@ -143,6 +152,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--repeats', type=int, default=30)
     args = parser.parse_args()
+    print(f'{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} (wall times on a '
+          f"loaded machine inflate; CPU times are this process's own)")
     bench_retime(args.repeats)
     bench_ordering(args.repeats)
 

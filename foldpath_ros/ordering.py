@@ -150,50 +150,57 @@ def _nearest_neighbour(starts, ends, home):
     return np.asarray(indices, dtype=np.int64), np.asarray(flips, dtype=bool)
 
 
-def _best_move(distance, before, after, entry, exit_):
-    """
-    Best 2-opt and best or-opt move of an oriented sequence; gains < 0 improve.
+def _move_tables(distance, before, after, entry, exit_):
+    """Distance tables of an oriented sequence (point ids, see :func:`_local_search`)."""
+    return (distance[before][:, entry],  # (K+1, K) exit before p -> entry of q
+            distance[before][:, exit_],  # (K+1, K) exit before p -> exit of q
+            distance[exit_][:, after],  # (K, K+1) exit of p -> entry of position q
+            distance[entry][:, after],  # (K, K+1) entry of p -> entry of position q
+            distance[before, after])  # (K+1,) the leg into position p
 
-    Point ids (rows/columns of ``distance``): ``entry``/``exit_`` (K,) of each position,
-    ``before`` (K+1,) the exit before position p (home first), ``after`` (K+1,) the entry of
-    position p (the tail last). Returns ``(gain_2opt, (i, k), gain_or, (first, length, gap,
-    flip))``.
-    """
-    count = len(entry)
-    from_before_to_entry = distance[before][:, entry]  # (K+1, K)
-    from_before_to_exit = distance[before][:, exit_]  # (K+1, K)
-    from_exit_to_after = distance[exit_][:, after]  # (K, K+1)
-    from_entry_to_after = distance[entry][:, after]  # (K, K+1)
-    bridge = distance[before, after]  # (K+1,) the leg into position p
-    # 2-opt: reverse block [i..k]; legs (i-1 -> i) and (k -> k+1) change.
+
+def _best_2opt(tables):
+    """Best block reversal [i..k] (each path in it flipped): return (gain, (i, k))."""
+    _, before_exit, exit_after, entry_after, bridge = tables
+    count = len(exit_after)
     positions = np.arange(count)
-    old = bridge[:-1, None] + from_exit_to_after[positions, positions + 1][None, :]
-    new = from_before_to_exit[:-1, :] + from_entry_to_after[:, 1:]
+    # Legs (i-1 -> i) and (k -> k+1) become (i-1 -> exit of k) and (entry of i -> k+1).
+    old = bridge[:-1, None] + exit_after[positions, positions + 1][None, :]
+    new = before_exit[:-1, :] + entry_after[:, 1:]
     delta = np.where(positions[None, :] >= positions[:, None], new - old, np.inf)  # (K, K)
     spot = np.unravel_index(np.argmin(delta), delta.shape)
-    gain_2opt, move_2opt = delta[spot], (int(spot[0]), int(spot[1]))
-    # Or-opt: move block [first..last] into gap g (between positions g-1 and g).
-    gain_or, move_or = np.inf, None
-    gaps = np.arange(count + 1)[None, :]  # (1, K+1)
+    return delta[spot], (int(spot[0]), int(spot[1]))
+
+
+def _best_or_opt(tables, distance, before, after):
+    """Best move of a block of 1..OR_OPT_BLOCK paths into another gap, either way round."""
+    before_entry, before_exit, exit_after, entry_after, bridge = tables
+    count = len(exit_after)
+    gain, move = np.inf, None
+    gaps = np.arange(count + 1)[None, :]  # (1, K+1): gap g lies between positions g-1 and g
     for length in range(1, min(OR_OPT_BLOCK, count - 1) + 1):
         first = np.arange(count - length + 1)  # (B,)
         last = first + length - 1
-        removal = (bridge[first] + from_exit_to_after[last, last + 1]
+        removal = (bridge[first] + exit_after[last, last + 1]
                    - distance[before[first], after[last + 1]])  # (B,)
         valid = (gaps < first[:, None]) | (gaps > last[:, None] + 1)  # (B, K+1)
-        forward = from_before_to_entry[:, first].T + from_exit_to_after[last, :] - bridge
-        backward = from_before_to_exit[:, last].T + from_entry_to_after[first, :] - bridge
+        forward = before_entry[:, first].T + exit_after[last, :] - bridge
+        backward = before_exit[:, last].T + entry_after[first, :] - bridge
         for flip_block, insertion in ((False, forward), (True, backward)):
             delta = np.where(valid, insertion - removal[:, None], np.inf)  # (B, K+1)
             spot = np.unravel_index(np.argmin(delta), delta.shape)
-            if delta[spot] < gain_or:
-                gain_or = delta[spot]
-                move_or = (int(spot[0]), length, int(spot[1]), flip_block)
-    return gain_2opt, move_2opt, gain_or, move_or
+            if delta[spot] < gain:
+                gain = delta[spot]
+                move = (int(spot[0]), length, int(spot[1]), flip_block)
+    return gain, move
 
 
 def _local_search(indices, flips, starts, ends, home, return_home):
-    """Improve an oriented sequence with best-move 2-opt and or-opt; return (indices, flips)."""
+    """
+    Improve an oriented sequence to a local optimum; return (indices, flips).
+
+    Best-improvement 2-opt until none improves, then the best or-opt move, then 2-opt again.
+    """
     count = len(indices)
     indices, flips = indices.copy(), flips.copy()
     # Point table: 0 home, 1..K starts, K+1..2K ends, 2K+1 the open end (0 from anything).
@@ -206,16 +213,17 @@ def _local_search(indices, flips, starts, ends, home, return_home):
         exit_ = np.where(flips, 1 + indices, 1 + count + indices)
         before = np.concatenate([[0], exit_])  # (K+1,) exit of position p-1 (home first)
         after = np.concatenate([entry, [tail]])  # (K+1,) entry of position p (tail last)
-        gain_2opt, move_2opt, gain_or, move_or = _best_move(distance, before, after, entry,
-                                                            exit_)
-        if min(gain_2opt, gain_or) >= -IMPROVEMENT_EPS:
-            break
-        if gain_2opt <= gain_or:
-            first, last = move_2opt
+        tables = _move_tables(distance, before, after, entry, exit_)
+        gain, move = _best_2opt(tables)
+        if gain < -IMPROVEMENT_EPS:
+            first, last = move
             indices[first:last + 1] = indices[first:last + 1][::-1].copy()
             flips[first:last + 1] = ~flips[first:last + 1][::-1]
             continue
-        start, length, gap, flip_block = move_or
+        gain, move = _best_or_opt(tables, distance, before, after)
+        if not gain < -IMPROVEMENT_EPS:
+            break
+        start, length, gap, flip_block = move
         block_indices = indices[start:start + length].copy()
         block_flips = flips[start:start + length].copy()
         if flip_block:
