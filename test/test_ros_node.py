@@ -312,3 +312,20 @@ def test_diagnostics_report(nodes):
                 'model'):
         assert key in values, key
     assert float(values['last latency ms']) > 0
+
+
+def test_demo_cell_against_the_node(nodes, tmp_path):
+    """The demo cell (another process) gets a plan, replans, prints its table, writes a PNG."""
+    import subprocess
+    import sys
+
+    planner = nodes['auto'].planner
+    png = tmp_path / 'demo.png'
+    result = subprocess.run(
+        [sys.executable, '-m', 'foldpath_ros.ros.demo_cell', '--category', 'shelves',
+         '--points', '2000', '--png', str(png), '--timeout', '60', '--ros-args', '-r',
+         f'__ns:={planner.namespace}'], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'path  confidence   length m  duration s' in result.stdout
+    assert 'replan: plan' in result.stdout
+    assert png.stat().st_size > 10_000
