@@ -318,17 +318,6 @@ def _with_overtravel(poses, length, overtravel):
 # Geometry: smoothing spline, arc length, speed-cap ingredients
 
 
-def _segment_distances(points, starts, ends):
-    """Distances ``(..., W)`` of ``points`` ``(..., 1, 3)`` to segments ``(..., W, 3)``."""
-    edge = ends - starts
-    length2 = np.einsum('...i,...i->...', edge, edge)
-    offset = points - starts
-    along = np.einsum('...i,...i->...', offset, edge) / np.maximum(length2, 1e-300)
-    np.clip(along, 0.0, 1.0, out=along)
-    gap = offset - along[..., None] * edge
-    return np.sqrt(np.einsum('...i,...i->...', gap, gap))
-
-
 def _polyline_distance(points, point_params, vertices, vertex_params, window):
     """
     Distance of each point to the polyline through ``vertices``, searched near its parameter.
@@ -337,12 +326,19 @@ def _polyline_distance(points, point_params, vertices, vertex_params, window):
     increasing ``vertex_params`` (M,); the segments within ``window`` of the matching one are
     searched, so the result is an upper bound of the true distance (conservative).
     """
-    segment = np.clip(np.searchsorted(vertex_params, point_params) - 1, 0, len(vertices) - 2)
-    offsets = np.arange(-window, window + 1)  # (W,)
-    candidates = np.clip(segment[:, None] + offsets, 0, len(vertices) - 2)  # (K, W)
-    distances = _segment_distances(points[:, None, :], vertices[candidates],
-                                   vertices[candidates + 1])  # (K, W)
-    return distances.min(axis=1)
+    starts = vertices[:-1]  # (M-1, 3)
+    edges = np.diff(vertices, axis=0)
+    inverse = 1.0 / np.maximum(np.einsum('ij,ij->i', edges, edges), 1e-300)  # (M-1,)
+    segment = np.searchsorted(vertex_params, point_params) - 1  # (K,)
+    best = np.full(len(points), np.inf)
+    for shift in range(-window, window + 1):
+        index = np.clip(segment + shift, 0, len(starts) - 1)
+        offset = points - starts[index]
+        edge = edges[index]
+        along = np.clip(np.einsum('ij,ij->i', offset, edge) * inverse[index], 0.0, 1.0)
+        offset -= along[:, None] * edge
+        np.minimum(best, np.einsum('ij,ij->i', offset, offset), out=best)
+    return np.sqrt(best)
 
 
 def _curve_distance(spline, points, params):
