@@ -258,23 +258,52 @@ def model_config_to_dict(config):
     return plain(asdict(config))
 
 
-def load_config_file(path):
-    """
-    Read a YAML preset and return ``(FoldPathConfig, rest)``.
+def _deep_merge(base, override):
+    """Return ``base`` with ``override`` merged in: mappings recursively, the rest replaced."""
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
 
-    ``rest`` is the document without its ``model:`` section (e.g. the ``train:`` section the
-    training code interprets). Errors name the file.
-    """
+
+def _read_yaml_document(path, chain=()):
     import yaml
 
     path = Path(path)
+    if path.resolve() in chain:
+        raise ValueError(f'{path}: "base:" chain loops back to itself')
     try:
         document = yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise FileNotFoundError(f'config file not found: {path}') from None
     except yaml.YAMLError as error:
         raise ValueError(f'{path}: not valid YAML: {error}') from None
-    if not isinstance(document, dict) or 'model' not in document:
+    if not isinstance(document, dict):
+        raise ValueError(f'{path}: expected a mapping with a "model:" section')
+    base = document.pop('base', None)
+    if base is None:
+        return document
+    if not isinstance(base, str):
+        raise ValueError(f'{path}: "base:" must be a file name, got {base!r}')
+    parent = _read_yaml_document(path.parent / base, chain + (path.resolve(),))
+    return _deep_merge(parent, document)
+
+
+def load_config_file(path):
+    """
+    Read a YAML preset and return ``(FoldPathConfig, rest)``.
+
+    ``rest`` is the document without its ``model:`` section (e.g. the ``train:`` section the
+    training code interprets). A preset may start from another one with ``base: other.yaml``
+    (relative to its own folder); its sections are then merged into the base's, mapping by
+    mapping (lists and values replace). Errors name the file.
+    """
+    path = Path(path)
+    document = _read_yaml_document(path)
+    if 'model' not in document:
         raise ValueError(f'{path}: expected a mapping with a "model:" section')
     try:
         config = model_config_from_dict(document['model'])

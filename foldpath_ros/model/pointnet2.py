@@ -42,19 +42,25 @@ def farthest_point_sample_torch(points, num_samples):
 
 def farthest_point_sample(points, num_samples):
     """
-    Return FPS indices ``[B, S]`` of ``points`` ``[B, N, 3]``, deterministic, start index 0.
+    Return FPS indices [B, S] of ``points`` [B, N, 3]; deterministic (same cloud, same picks).
 
-    On the CPU without autograd this uses ``fpsample``'s exact bucket FPS (QuickFPS) per
-    cloud; elsewhere (GPU, or fpsample missing) the vectorised torch loop. Both pick the same
-    points up to exact distance ties.
+    On the CPU (no autograd, N >= 8) this runs fpsample's exact bucket FPS (QuickFPS,
+    ``bucket_fps_kdline_sampling``) per cloud: 5-10x faster than the torch loop. Its start
+    point is fpsample's own deterministic choice (fpsample 1.0.2 ignores ``start_idx`` for
+    this method: it indexes its internal KD ordering), after which the picks are exactly
+    greedy FPS from that start. Elsewhere (GPU, tiny clouds, fpsample missing) the
+    vectorised torch loop, which starts at index 0. Both give equally valid FPS subsets; they
+    differ only in where the greedy recurrence starts.
     """
-    if fpsample is None or points.device.type != 'cpu' or points.requires_grad:
-        return farthest_point_sample_torch(points, num_samples)
     batch, num_points, _ = points.shape
+    if (fpsample is None or points.device.type != 'cpu' or points.requires_grad
+            or num_points < 8 or num_samples < 1):
+        return farthest_point_sample_torch(points, num_samples)
     if num_samples > num_points:
         raise ValueError(f'cannot sample {num_samples} of {num_points} points')
     cloud = points.detach().numpy()
-    height = 3 if num_points <= 4096 else 5  # bucket-tree height, per fpsample's guidance
+    # bucket-tree height per fpsample's guidance (small: 3, medium: 5); it needs 2**h <= N
+    height = 3 if num_points <= 4096 else 5
     out = np.empty((batch, num_samples), dtype=np.int64)
     for b in range(batch):
         out[b] = fpsample.bucket_fps_kdline_sampling(cloud[b], num_samples, h=height,

@@ -1,0 +1,5 @@
+# FoldPath (ReLU): Linear, ReLU, LayerNorm blocks (paper, Table 1).
+# Everything else (including any train: section) as in paper.yaml.
+base: paper.yaml
+model:
+  head: {activation: relu}

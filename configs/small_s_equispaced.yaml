@@ -1,0 +1,5 @@
+# Sampling ablation: equispaced s in training instead of uniform random (paper, ablation table).
+# Everything else as in small.yaml.
+base: small.yaml
+train:
+  s_sampling: equispaced
