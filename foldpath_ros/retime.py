@@ -8,7 +8,8 @@ A network path is a list of poses ``(T, 6)``: deposition points (m) and unit spr
    positions and, separately, the directions, parameterised by the chord length of the input.
    The smoothing factor follows from the noise level, no per-path search: the smaller of the
    configured bound (``RetimeLimits.position_noise``/``direction_noise``) and a robust
-   estimate from the data (median distance of each pose from its neighbours' chord), so a
+   estimate from the data (median distance of each deposition point from its neighbours'
+   chord; median third difference of the directions), so a
    clean path is interpolated and a noisy one smoothed -- an interpolating spline would turn
    pose noise into curvature noise that pins the speed low. If the smoothed curve strays more
    than ``max_deviation`` from the input polyline, the deposition points it strays from are
@@ -28,15 +29,21 @@ A network path is a list of poses ``(T, 6)``: deposition points (m) and unit spr
    where ``|p'''| = sqrt(kappa'^2 + kappa^4 + kappa^2 tau^2)`` (``tau`` the torsion): the
    ``v^3 kappa'`` and ``v^3 kappa^2`` jerk terms of a curve driven at constant speed. The
    pointwise speed cap is the smallest of ``spray_speed``, ``sqrt(0.8 a_max / kappa)``,
-   ``(0.5 j_max / |p'''|)^(1/3)``, ``0.95 w_max / |n'|`` and ``sqrt(0.5 alpha_max / |n''|)``.
+   ``(0.7 j_max / |p'''|)^(1/3)``, ``0.95 w_max / |n'|`` and ``sqrt(0.5 alpha_max / |n''|)``
+   (``|p'''|`` and ``|n''|`` by one-sided differences on a grid that resolves every knot).
    The cap is quantised down to a ladder (``spray_speed``, ``0.985 spray_speed`` -- still
    within the spraying band --, then steps of 10 %) and split into zones of constant cap.
    Short zones faster than both neighbours are lowered into a neighbour (conservative).
-3. **Plan ``s(t)`` with 1-DoF ruckig, zone by zone.** Each zone gets the tangential limits that
-   the remaining budget leaves: ``a_z = min(sqrt(a_max^2 - (kappa c^2)^2),
-   (alpha_max - |n''| c^2) / |n'|, R / (6 kappa c))`` with ``R = j_max - |p'''| c^3``, and
-   ``j_z = R - 3 kappa c a_z`` (maxima over the zone, ``c`` its cap), so the Cartesian
-   bounds above hold everywhere in the zone. Zone boundaries are passed with zero tangential
+3. **Plan ``s(t)`` with 1-DoF ruckig, zone by zone.** Each zone has *guaranteed* tangential
+   limits, those the remaining budget leaves at the zone's cap ``c`` and worst geometry:
+   ``a_z = min(sqrt(a_max^2 - (kappa c^2)^2), (alpha_max - |n''| c^2) / |n'|,
+   R / (6 kappa c))`` with ``R = j_max - |p'''| c^3``, and ``j_z = R - 3 kappa c a_z``; with
+   them the Cartesian bounds above hold everywhere in the zone. They are pessimistic (the
+   worst geometry of a long zone rarely meets its top speed), so planning starts from the
+   full limits and refines: the plan is checked pointwise with the local geometry and the
+   planned ``v, a_t, j_t``; zones that break a bound get their limits cut by the excess
+   and the plan is redone (at most ``REFINE_ROUNDS``, falling back to the guaranteed
+   limits). Zone boundaries are passed with zero tangential
    acceleration at velocities ``w_i <= min(caps of both zones)`` that a backward and a forward
    pass make reachable: the shortest jerk-limited change ``w0 -> w1`` with zero end
    accelerations covers ``(w0 + w1) / 2 * T`` with ``T = dw/a + a/j`` (``dw >= a^2/j``) or
