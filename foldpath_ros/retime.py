@@ -108,13 +108,20 @@ UNIT_TOLERANCE = 1e-3
 # Consecutive input directions turning more than this (rad) are refused as a flip.
 MAX_DIRECTION_STEP = math.radians(135.0)
 # Refuse trajectories with more samples than this (a path that would take hours).
-MAX_SAMPLES = 2_000_000
+MAX_SAMPLES = 500_000
 # Noise below these (m, rad) is not smoothed (interpolation is exact and fast).
 NOISE_FLOOR_POSITION = 1e-6
 NOISE_FLOOR_DIRECTION = math.radians(0.1)
-# FITPACK's knot search slows down sharply when nearly every pose needs a knot; at most this
-# fraction of the poses become knots (then the fit is the least-squares spline on them).
+# FITPACK's knot search slows down sharply when nearly every pose needs a knot; on paths of
+# more than CAPPED_KNOTS_ABOVE poses at most this fraction of the poses become knots (then
+# the fit is the least-squares spline on them, checked like any other).
 MAX_KNOT_FRACTION = 0.5
+CAPPED_KNOTS_ABOVE = 1000
+# Noisy input vertices lie off the true path themselves: the accepted deviation from them is
+# max_deviation plus this many standard deviations of the estimated (smoothed) noise.
+NOISE_DEVIATION_SIGMAS = 3.0
+# Reweighting never raises a deposition point's weight above this.
+MAX_WEIGHT = 10.0
 # Spline fits tried: the noise-derived smoothing, reweighted where the fit strays too far
 # from the input, and finally interpolation.
 FIT_ATTEMPTS = 4
@@ -168,7 +175,9 @@ class RetimeLimits:
     position_noise: float = 0.5e-3
     # Expected noise (rad, standard deviation per component) of the input spray directions.
     direction_noise: float = math.radians(1.0)
-    # Largest accepted distance (m) between the trajectory and the input polyline.
+    # Largest accepted distance (m) between the trajectory and the input polyline, beyond the
+    # 3 standard deviations of pose noise the smoothing removes (noisy vertices lie off the
+    # true path themselves).
     max_deviation: float = 5e-3
 
     def __post_init__(self):
@@ -398,6 +407,7 @@ class _Geometry:
     spray_end: float
     deviation: float         # max distance (m) of input vertices to the dense curve
     vertex_distances: np.ndarray  # (M,) distance (m) of each input vertex to the curve
+    allowance: float         # accepted deviation (m): max_deviation + the noise's share
 
     @property
     def length(self):
@@ -442,7 +452,7 @@ def _smoothing_spline(values, u, degree, factor, weights=None):
         warnings.simplefilter('ignore')
         try:
             nest = None
-            if factor > 0:
+            if factor > 0 and len(u) > CAPPED_KNOTS_ABOVE:
                 nest = max(2 * degree + 3, int(MAX_KNOT_FRACTION * len(u)) + degree + 1)
             ((knots, coefficients, degree), _), _, ier, _ = splprep(
                 list(values.T), w=weights, u=u, k=degree, s=factor, nest=nest, full_output=True,
@@ -562,7 +572,8 @@ def _fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
         s_of_u=s_of_u, u_of_s=u_of_s, curvature=curvature, third=third, turn=turn,
         turn_rate=turn_rate, spray_start=float(s_of_u(u_in[first_row])),
         spray_end=float(s_of_u(u_in[last_row])), deviation=float(vertex_distances.max()),
-        vertex_distances=vertex_distances)
+        vertex_distances=vertex_distances,
+        allowance=limits.max_deviation + NOISE_DEVIATION_SIGMAS * smoothing * sigma_p)
 
 
 # --------------------------------------------------------------------------------------------
@@ -881,7 +892,7 @@ def _finite_difference_maxima(positions, directions, angular_velocities, dt):
 def _reweighted(weights, vertex_distances, allowance):
     """Raise the weights of deposition points farther than half the allowance from the fit."""
     excess = np.maximum(1.0, vertex_distances / (0.5 * allowance))
-    return weights * excess * excess
+    return np.minimum(weights * excess, MAX_WEIGHT)
 
 
 # --------------------------------------------------------------------------------------------
@@ -917,17 +928,19 @@ def retime_path(path, limits=None):
             failures.append(f'fit {attempt}: degenerate fit')
             weights = weights * 4.0
             continue
-        if geometry.deviation > limits.max_deviation:
+        if geometry.deviation > geometry.allowance:
             failures.append(f'fit {attempt}: deviation {geometry.deviation:.3g} m')
-            weights = _reweighted(weights, geometry.vertex_distances, limits.max_deviation)
+            weights = _reweighted(weights, geometry.vertex_distances, geometry.allowance)
             continue
         planning = list(limit_values)
         for _ in range(MAX_REPLANS + 1):
             phases, duration = _plan(geometry, planning)
             samples = int(math.ceil(duration / dt - 1e-9)) + 1
             if samples > MAX_SAMPLES:
-                raise RetimeError(f'the trajectory would last {duration:.0f} s '
-                                  f'({samples} samples, more than {MAX_SAMPLES})')
+                failures.append(f'fit {attempt}: the trajectory would last {duration:.0f} s '
+                                f'({samples} samples, more than {MAX_SAMPLES})')
+                finite = False
+                break
             times = np.arange(samples) * dt  # (K,)
             s, ds, dds = _evaluate_phases(phases, duration, times)
             positions, directions, velocities, accelerations, omegas = _poses_at(
@@ -967,9 +980,9 @@ def retime_path(path, limits=None):
         sample_deviation = float(_polyline_distance(positions, u_samples, poses[:, :3], u_in,
                                                     window).max())
         deviation = max(sample_deviation, geometry.deviation)
-        if deviation > limits.max_deviation:
+        if deviation > geometry.allowance:
             failures.append(f'fit {attempt}: sampled deviation {deviation:.3g} m')
-            weights = _reweighted(weights, geometry.vertex_distances, limits.max_deviation)
+            weights = _reweighted(weights, geometry.vertex_distances, geometry.allowance)
             continue
         speed = _norms(velocities)
         spraying = ((np.abs(speed - limits.spray_speed) <= SPRAY_SPEED_BAND * limits.spray_speed)
