@@ -234,7 +234,7 @@ def main(argv=None):
     # plan has as many paths as a trained model gives a part.
     threshold = args.threshold if args.threshold is not None else (
         0.0 if random_weights else 0.5)
-    max_paths = args.max_paths or (12 if random_weights else 40)
+    max_paths = args.max_paths or (12 if random_weights else PlannerSettings().max_paths)
     part = make_part(args.category, 0)
     points = sample_surface(part.mesh.vertices, part.mesh.faces, args.points,
                             np.random.default_rng(0))

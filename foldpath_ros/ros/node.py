@@ -189,7 +189,8 @@ class PlannerNode(Node):
         self.declare_parameter('confidence_threshold', defaults.confidence_threshold,
                                _float_range(0.0, 1.0, 'Paths below this confidence are dropped'))
         self.declare_parameter('max_paths', min(defaults.max_paths, config.num_queries),
-                               _int_range(1, config.num_queries, 'At most this many paths'))
+                               _int_range(1, 1024, 'At most this many paths (the model has '
+                                          f'{config.num_queries} queries)'))
         self.declare_parameter('num_waypoints', int(config.test_waypoints), _int_range(
             2, max(4096, config.test_waypoints), 'Waypoints per path asked of the network'))
         self.declare_parameter('auto_plan', True, ParameterDescriptor(
