@@ -235,3 +235,18 @@ def test_cli_train_stop_and_resume(tmp_path, capsys):
     assert main(['train', '--config', str(config), '--data', str(tmp_path / 'missing'),
                  '--out', str(tmp_path / 'y')] + common) == 1
     assert 'not a folder' in capsys.readouterr().err
+
+
+def test_non_finite_gradient_step_is_skipped(tmp_path):
+    run = trainer(tmp_path, procedural_items(2), epochs=1)
+    before = {n: p.detach().clone() for n, p in run.model.named_parameters()}
+    parameter = next(run.model.parameters())
+    handle = parameter.register_hook(lambda grad: grad * float('nan'))
+    record = run.train_step(procedural_items(2))
+    handle.remove()
+    assert record['grad_norm'] is None and record['skipped_steps'] == 1
+    for name, tensor in run.model.named_parameters():
+        assert torch.equal(tensor, before[name]), name  # no update, nothing NaN
+    record = run.train_step(procedural_items(2))
+    assert record['grad_norm'] > 0 and record['skipped_steps'] == 1
+    assert not torch.equal(next(run.model.parameters()), before[next(iter(before))])

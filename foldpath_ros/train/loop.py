@@ -496,6 +496,7 @@ class Trainer:
         self.best_heldout = math.inf
         self.evals_since_best = 0
         self.samples_seen = 0
+        self.skipped_steps = 0
         self.out_dir.mkdir(parents=True, exist_ok=True)
         if resume:
             self._restore()
@@ -549,6 +550,7 @@ class Trainer:
             'format': STATE_FORMAT,
             'step': self.step,
             'samples_seen': self.samples_seen,
+            'skipped_steps': self.skipped_steps,
             'best_heldout': self.best_heldout,
             'evals_since_best': self.evals_since_best,
             'optimizer': self.optimizer.state_dict(),
@@ -599,6 +601,7 @@ class Trainer:
         torch.set_rng_state(state['torch_rng'])
         self.step = int(state['step'])
         self.samples_seen = int(state['samples_seen'])
+        self.skipped_steps = int(state.get('skipped_steps', 0))
         self.best_heldout = float(state['best_heldout'])
         self.evals_since_best = int(state['evals_since_best'])
         if self.dist.is_main:
@@ -657,11 +660,17 @@ class Trainer:
                             targets, normalizer)
         self.optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
-        grad_norm = None
-        if self.config.grad_clip > 0:
-            grad_norm = float(torch.nn.utils.clip_grad_norm_(
-                self.model.parameters(), self.config.grad_clip, foreach=True))
-        self.optimizer.step()
+        max_norm = self.config.grad_clip if self.config.grad_clip > 0 else math.inf
+        grad_norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(), max_norm,
+                                                         foreach=True))
+        # A non-finite gradient (identical on every rank after DDP's all-reduce) would turn the
+        # weights into NaN for good, and an exact resume would replay it: skip that update.
+        skipped = not math.isfinite(grad_norm)
+        if skipped:
+            self.optimizer.zero_grad(set_to_none=True)
+            self.skipped_steps += 1
+        else:
+            self.optimizer.step()
         self.scheduler.step()
         self.step = step
         self.samples_seen += self.config.batch_size
@@ -671,9 +680,9 @@ class Trainer:
             summed = _all_reduce([record[k] for k in keys], _sum_op(), self.dist)
             # Each rank's terms are its share of the global sum times the world size.
             record = {k: v / self.dist.world for k, v in zip(keys, summed)}
-        record.update(T=num_waypoints, lr=self.scheduler.get_last_lr()[0])
-        if grad_norm is not None:
-            record['grad_norm'] = grad_norm
+        record.update(T=num_waypoints, lr=self.scheduler.get_last_lr()[0],
+                      grad_norm=grad_norm if not skipped else None,
+                      skipped_steps=self.skipped_steps)
         return record
 
     # ------------------------------------------------------------------ held-out evaluation
