@@ -24,7 +24,7 @@ def line_path(count, spacing=0.01, direction=(0.0, 0.0, -1.0)):
     return poses
 
 
-@pytest.mark.parametrize('shape', [(7, 7), (12, 31), (64, 40), (200, 150)])
+@pytest.mark.parametrize('shape', [(1, 5), (6, 1), (7, 7), (12, 31), (64, 40), (200, 150)])
 def test_dtw_matches_dtaidistance_and_naive(shape):
     from dtaidistance import dtw, dtw_ndim
     rng = np.random.default_rng(sum(shape))
@@ -48,6 +48,20 @@ def test_dtw_matches_dtaidistance_and_naive(shape):
     # the path's summed cost is the DTW distance
     cost = np.sum((a[path_np[:, 0]] - b[path_np[:, 1]]) ** 2)
     assert np.sqrt(cost) == pytest.approx(dist_np, rel=1e-9)
+    # the straight-line path is feasible, so it bounds the optimum from above
+    assert ap_dtw.diagonal_path_cost(a, b) >= cost * (1 - 1e-12)
+
+
+def test_early_abandoning_keeps_the_optimal_path_on_aligned_pairs():
+    from dtaidistance import dtw
+    rng = np.random.default_rng(11)
+    t = np.linspace(0, 6, 900)
+    gt = np.column_stack([np.cos(t), np.sin(t), t / 10])
+    pred = gt[::3] + rng.normal(scale=0.005, size=(300, 3))
+    path, distance = ap_dtw.dtw_path(pred, gt, backend='c')
+    reference = np.asarray(dtw.warping_path(pred, gt, use_ndim=True))  # no bound
+    assert np.array_equal(path, reference)
+    assert distance == pytest.approx(ap_dtw.dtw_path(pred, gt, backend='numpy')[1], rel=1e-9)
 
 
 @pytest.mark.parametrize('backend', ap_dtw.BACKENDS)
@@ -161,6 +175,9 @@ def test_pruning_changes_no_score_that_matters():
     preds.append(gts[0] + [0, 0, 1.0, 0, 0, 0])  # far away: pruned by bounding box
     pruned = ap_dtw.sample_fscores(preds, gts, prune=True)
     full = ap_dtw.sample_fscores(preds, gts, prune=False)
+    # both orders of every pair, nothing skipped
+    direct = np.array([[ap_dtw.pair_fscore(p, g) for g in gts] for p in preds])
+    assert np.array_equal(full, direct)
     keep = full >= ap_dtw.TAUS_EASY[0]
     assert np.array_equal(pruned[keep], full[keep])
     low = pruned[~keep]

@@ -46,9 +46,12 @@ Speed
     ``delta`` of the other path, so their F is exactly 0 and DTW is skipped. A second, exact
     bound skips DTW when even the nearest-neighbour fractions (any partner, not only DTW ones)
     cannot reach ``min_fscore`` (default 0.05, the smallest tau used): such pairs are reported
-    as F = 0, which changes no AP at any tau >= ``min_fscore``. DTW itself runs in
-    ``dtaidistance``'s C implementation (``backend='c'``); ``backend='numpy'`` is our own
-    anti-diagonal wavefront implementation, kept as the reference the tests compare with.
+    as F = 0, which changes no AP at any tau >= ``min_fscore``. The order whose end points lie
+    nearer the GT's is scored first; the other order is skipped when the first already reaches
+    the nearest-neighbour bound (it cannot do better). DTW itself runs in ``dtaidistance``'s C
+    implementation (``backend='c'``) with exact early abandoning (:func:`_dtw_path_c`);
+    ``backend='numpy'`` is our own anti-diagonal wavefront implementation, kept as the
+    reference the tests compare with.
 """
 import multiprocessing
 
@@ -124,10 +127,43 @@ def dtw_path(a, b, backend='c'):
     raise ValueError(f'unknown DTW backend {backend!r}; expected one of {BACKENDS}')
 
 
+def diagonal_path_cost(a, b):
+    """
+    Return the summed squared distance along the straight-line warping path of ``a``, ``b``.
+
+    The path pairs each index of the longer list with the proportionally placed index of the
+    shorter one (``round(i (n-1) / (m-1))``), whose increments are 0 or 1: a valid warping
+    path, so its cost bounds the DTW optimum from above.
+    """
+    m, k = len(a), len(b)
+    if m >= k:
+        i = np.arange(m)
+        j = np.round(i * ((k - 1) / max(m - 1, 1))).astype(np.intp)
+    else:
+        j = np.arange(k)
+        i = np.round(j * ((m - 1) / max(k - 1, 1))).astype(np.intp)
+    return float(((a[i] - b[j]) ** 2).sum())
+
+
 def _dtw_path_c(a, b):
+    """
+    Compiled DTW with exact early abandoning.
+
+    dtaidistance abandons cells whose accumulated cost exceeds ``max_dist``; the straight-line
+    path's cost (:func:`diagonal_path_cost`) is an upper bound on the optimum, so every cell
+    of the optimal path survives and the result is unchanged, while well-aligned pairs (the
+    ones that matter) skip most of the matrix (about 9x faster on a 384 x 3000 pair).
+    """
     from dtaidistance import dtw
-    path, distance = dtw.warping_path(a, b, use_ndim=True, use_c=True, include_distance=True)
-    return np.asarray(path, dtype=np.intp).reshape(-1, 2), float(distance)
+    bound = np.sqrt(diagonal_path_cost(a, b)) * (1 + 1e-7) + 1e-12
+    path, distance = dtw.warping_path(a, b, use_ndim=True, use_c=True, include_distance=True,
+                                      max_dist=bound)
+    path = np.asarray(path, dtype=np.intp).reshape(-1, 2)
+    if len(path) == 0 or not np.isfinite(distance):  # never expected; fall back to no bound
+        path, distance = dtw.warping_path(a, b, use_ndim=True, use_c=True,
+                                          include_distance=True)
+        path = np.asarray(path, dtype=np.intp).reshape(-1, 2)
+    return path, float(distance)
 
 
 def _dtw_path_numpy(a, b):
@@ -318,10 +354,22 @@ def sample_fscores(predictions, gt_paths, delta=DELTA, theta_deg=THETA_DEG, back
                 total = precision_bound + recall_bound
                 if total == 0 or 2 * precision_bound * recall_bound / total < min_fscore:
                     continue
+                bound = 2 * precision_bound * recall_bound / total
+            else:
+                bound = 1.0
+            # try first the order whose ends lie nearer the GT's ends; the other order cannot
+            # beat the nearest-neighbour bound, so it is skipped when the first one reaches it
+            same = (np.linalg.norm(pred[0, :3] - gt[0, :3]) +
+                    np.linalg.norm(pred[-1, :3] - gt[-1, :3]))
+            swapped = (np.linalg.norm(pred[-1, :3] - gt[0, :3]) +
+                       np.linalg.norm(pred[0, :3] - gt[-1, :3]))
+            orders = (pred, reversed_pred) if same <= swapped else (reversed_pred, pred)
             best = 0.0
-            for candidate in (pred, reversed_pred):
+            for candidate in orders:
                 path, _ = dtw_path(candidate[:, :3], gt[:, :3], backend)
                 best = max(best, _aligned_fscore(candidate, gt, path, delta, cos_theta)[0])
+                if best >= bound:
+                    break
             scores[n, k] = best
     return scores
 

@@ -97,6 +97,7 @@ def write_report(out_dir, summaries, samples, method, settings, figures=True):
                      f'{summary["predictions"]} predictions, {summary["gt_paths"]} GT paths, '
                      f'{summary["samples_without_prediction"]} samples without prediction, '
                      f'coverage simulated on {summary["coverage_samples"]} samples '
+                     f'({summary["retime_skipped"]} predicted paths not retimable) '
                      f'(expert film CV {_cell(summary["reference_uniformity_cv"], "{:.2f}")}), '
                      f'scale {summary["scale_m"]:.4f} m')
     if figures:

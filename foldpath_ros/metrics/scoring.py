@@ -15,7 +15,9 @@ For each category of the data set, for the samples of a split (``test`` by defau
   describes); averaged over samples. A sample without any prediction has no PCD; the count of
   such samples is reported.
 - Coverage (:mod:`.coverage`): per sample, the expert paths and the predictions above the
-  threshold, each retimed by :func:`foldpath_ros.retime.retime_path` with default limits and
+  threshold, each retimed by :func:`foldpath_ros.retime.retime_path` with default limits
+  (:func:`.coverage.retime_paths`: one retry with a relaxed deviation bound; predicted paths
+  that still cannot be retimed paint nothing and are counted as ``retime_skipped``) and
   simulated on the part's mesh; coverage % and thickness CV averaged over samples.
 """
 from dataclasses import dataclass, field
@@ -82,6 +84,7 @@ class SampleScore:
     coverage_percent: float = float('nan')
     uniformity_cv: float = float('nan')
     reference_cv: float = float('nan')
+    retime_skipped: int = 0
     best_fscores: list = field(default_factory=list)
     detail: dict = None
 
@@ -159,6 +162,7 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
             reference_traj, _ = paint.retime_paths(sample.paths)
             predicted_traj, skipped = paint.retime_paths([prediction.paths[k] for k in keep])
+            score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
             if np.any(reference > 0):
@@ -192,6 +196,7 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         'samples': len(samples),
         'samples_without_prediction': int(np.sum(np.isnan(pcds))),
         'coverage_samples': int(np.sum(~np.isnan(coverages))),
+        'retime_skipped': int(sum(s.retime_skipped for s in samples)),
         'predictions': int(sum(s.predictions for s in samples)),
         'gt_paths': int(sum(s.gt_paths for s in samples)),
         'scale_m': scale,
