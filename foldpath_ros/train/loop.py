@@ -29,6 +29,7 @@ import os
 from pathlib import Path
 import signal
 import time
+import warnings
 import zlib
 
 import numpy as np
@@ -671,7 +672,9 @@ class Trainer:
             self.skipped_steps += 1
         else:
             self.optimizer.step()
-        self.scheduler.step()
+        with warnings.catch_warnings():  # the schedule advances on a skipped step too
+            warnings.filterwarnings('ignore', message='Detected call of `lr_scheduler.step')
+            self.scheduler.step()
         self.step = step
         self.samples_seen += self.config.batch_size
         record = terms.as_floats()
