@@ -725,7 +725,7 @@ def _ruckig_zones(s, bounds, w, caps, zone_accel, zone_jerk, cache):
     return phases, float(ends[-1]), zones
 
 
-def _plan(geometry, planning):
+def _plan(geometry, planning, max_duration=math.inf):
     """
     Plan ``s(t)``; return phase arrays (start time, s, v, a, jerk) and the duration.
 
@@ -781,8 +781,8 @@ def _plan(geometry, planning):
         phases, duration, phase_zone = _ruckig_zones(s, bounds, w, cap_list, a_list, j_list,
                                                      cache)
         optimistic = (zone_accel > guaranteed_accel) | (zone_jerk > guaranteed_jerk)
-        if not optimistic.any():
-            break
+        if not optimistic.any() or duration > max_duration:
+            break  # (refining only lowers limits: a too-long plan would grow longer)
         # Check samples: every phase at its start, middle and end (the bounds are smooth
         # within a phase), plus a time grid.
         phase_middles = phases[0] + 0.5 * np.diff(np.append(phases[0], duration))
@@ -933,13 +933,22 @@ def retime_path(path, limits=None):
             weights = _reweighted(weights, geometry.vertex_distances, geometry.allowance)
             continue
         planning = list(limit_values)
+        too_long = False
+        # Driving at the caps everywhere is a lower bound of the duration: refuse hour-long
+        # trajectories before planning them (less smoothing would only be slower).
+        cap = _speed_caps(geometry, planning)
+        fastest = float(np.sum(np.diff(geometry.s) / np.minimum(cap[:-1], cap[1:])))
+        if fastest > MAX_SAMPLES * dt:
+            failures.append(f'fit {attempt}: the trajectory would last at least {fastest:.0f} s '
+                            f'(more than {MAX_SAMPLES} samples)')
+            break
         for _ in range(MAX_REPLANS + 1):
-            phases, duration = _plan(geometry, planning)
+            phases, duration = _plan(geometry, planning, MAX_SAMPLES * dt)
             samples = int(math.ceil(duration / dt - 1e-9)) + 1
             if samples > MAX_SAMPLES:
                 failures.append(f'fit {attempt}: the trajectory would last {duration:.0f} s '
                                 f'({samples} samples, more than {MAX_SAMPLES})')
-                finite = False
+                finite, too_long = False, True
                 break
             times = np.arange(samples) * dt  # (K,)
             s, ds, dds = _evaluate_phases(phases, duration, times)
@@ -970,6 +979,8 @@ def retime_path(path, limits=None):
                             f'over its limit {limit_values[worst]:.4g} after {MAX_REPLANS} '
                             f'replans')
             continue
+        if too_long:
+            break  # fits with less smoothing would only be slower
         if not finite:
             continue
         # Trajectory to input polyline (the samples), input vertices to the curve (the fit).
