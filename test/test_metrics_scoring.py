@@ -88,6 +88,24 @@ def test_retrieval_baseline_scores_through_eval(dataset, tmp_path):
     assert summary['predictions'] > 0
 
 
+def test_compare_reports_puts_methods_side_by_side(dataset, tmp_path, capsys):
+    write_gt_as_predictions(dataset, tmp_path / 'oracle')
+    write_gt_as_predictions(dataset, tmp_path / 'half', keep=lambda k: k % 2 == 0)
+    for name in ('oracle', 'half'):
+        assert main(['score', '--pred', str(tmp_path / name), '--data', str(dataset),
+                     '--out', str(tmp_path / f'r_{name}'), '--no-progress', '--no-coverage',
+                     '--no-figures']) == 0
+    capsys.readouterr()
+    assert main(['compare-reports', str(tmp_path / 'r_oracle'), str(tmp_path / 'r_half'),
+                 '--out', str(tmp_path / 'table.md')]) == 0
+    table = (tmp_path / 'table.md').read_text()
+    assert '**CUBOIDS**' in table
+    rows = [line for line in table.splitlines() if line.startswith('| oracle') or
+            line.startswith('| half')]
+    assert len(rows) == 2 and '| 100.0 | 100.0 | 100.0 |' in rows[0]
+    assert main(['compare-reports', str(tmp_path / 'nowhere')]) == 1
+
+
 def test_transfer_paths_maps_box_onto_box():
     donor = trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]])
     target = trimesh.creation.box(bounds=[[0, 0, 0], [2, 1, 1]])

@@ -9,7 +9,8 @@ scores them exactly as ``foldpath score`` does: one scoring path for every plann
 
 ``foldpath score --pred DIR --data DIR [--split test] [--out REPORT_DIR]`` scores any
 planner's predictions; ``foldpath baseline-retrieval --data DIR --out PRED_DIR`` writes the
-retrieval baseline's predictions.
+retrieval baseline's predictions; ``foldpath compare-reports R1 R2 ...`` tabulates several
+reports side by side (FoldPath beside its baselines).
 
 Both ``eval`` and ``score`` write ``report.md``, ``report.json`` and ``figures/*.png``
 (:mod:`.report`).
@@ -39,7 +40,7 @@ def _add_scoring_arguments(parser):
 
 
 def register(subparsers):
-    """Add the ``eval``, ``score`` and ``baseline-retrieval`` parsers."""
+    """Add the ``eval``, ``score``, ``baseline-retrieval`` and ``compare-reports`` parsers."""
     evaluate = subparsers.add_parser(
         'eval', help='evaluate a checkpoint (or the retrieval baseline) on a data set',
         description='Run a FoldPath checkpoint on a PaintNet-format split, write its '
@@ -80,6 +81,24 @@ def register(subparsers):
     retrieval.add_argument('--max-samples', type=int, default=None)
     retrieval.add_argument('--no-progress', action='store_true')
     retrieval.set_defaults(func=run_baseline_retrieval)
+
+    compare = subparsers.add_parser(
+        'compare-reports', help='put several eval/score reports side by side',
+        description='Print (and optionally write) a Markdown table in the paper layout: one '
+                    'block per category, one row per report (method).')
+    compare.add_argument('reports', nargs='+', help='report folders (each with report.json)')
+    compare.add_argument('--out', default=None, help='Markdown file to write')
+    compare.set_defaults(func=run_compare)
+
+
+def run_compare(args):
+    """Run ``foldpath compare-reports``; returns the exit status."""
+    from foldpath_ros.metrics.report import comparison_table
+    table = comparison_table(args.reports)
+    print(table)
+    if args.out:
+        Path(args.out).write_text(table, encoding='utf-8')
+    return 0
 
 
 def _progress(args):

@@ -7,6 +7,10 @@ Evaluation report: the paper-layout table (Markdown + JSON) and PNG figures.
     <out>/report.json                the same numbers, per-tau APs, per-sample scores
     <out>/figures/paths_<cat>.png    a few samples: GT paths (black) and predictions (colours)
     <out>/figures/coverage_<cat>.png the film of the expert paths and of the predictions
+
+``comparison_table(report_dirs)`` puts several reports (FoldPath, the Path-wise head, the
+retrieval baseline, ...) side by side in the paper's layout: one block per category, one row
+per method.
 """
 import json
 import math
@@ -117,6 +121,49 @@ def write_report(out_dir, summaries, samples, method, settings, figures=True):
     (out / 'report.json').write_text(json.dumps(_jsonable(document), indent=1) + '\n',
                                      encoding='utf-8')
     return [out / 'report.md', out / 'report.json'] + written
+
+
+def comparison_table(report_dirs):
+    """
+    Return a Markdown table comparing several reports, one block per category as in the paper.
+
+    Parameters
+    ----------
+    report_dirs
+        folders holding a ``report.json`` each (from ``foldpath eval`` or ``foldpath score``).
+
+    Returns
+    -------
+    the Markdown text.
+
+    """
+    reports = []
+    for folder in report_dirs:
+        path = Path(folder) / 'report.json'
+        if not path.is_file():
+            raise FileNotFoundError(f'{path}: not found (expected a foldpath eval/score report)')
+        try:
+            reports.append(json.loads(path.read_text(encoding='utf-8')))
+        except json.JSONDecodeError as error:
+            raise ValueError(f'{path}: not valid JSON ({error})') from None
+    categories = []
+    for report in reports:
+        categories += [c for c in report['categories'] if c not in categories]
+    header = ['Method'] + [title for _, title, _ in COLUMNS]
+    lines = []
+    for category in categories:
+        lines += [f'**{category.upper()}**', '', '| ' + ' | '.join(header) + ' |',
+                  '|' + '---|' * len(header)]
+        for report in reports:
+            summary = report['categories'].get(category)
+            if summary is None:
+                continue
+            cells = [report['method']] + [
+                _cell(float('nan') if summary.get(key) is None else summary[key], fmt)
+                for key, _, fmt in COLUMNS]
+            lines.append('| ' + ' | '.join(cells) + ' |')
+        lines.append('')
+    return '\n'.join(lines)
 
 
 def _axes_equal(ax, points):
