@@ -96,6 +96,7 @@ def test_resume_continues_the_same_loss_curve(tmp_path):
         assert torch.allclose(tensor, weights_split[name], atol=1e-6), name
 
 
+@pytest.mark.slow
 def test_stream_resume_mid_epoch_and_workers(tmp_path):
     from foldpath_ros.data.streaming import StreamingParts
 
