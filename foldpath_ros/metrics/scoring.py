@@ -140,7 +140,7 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         raise ValueError(f'{data_root}/{category}: the {split} split is empty')
     spacing = options.gt_max_spacing / scale  # normalised units
     samples, ap_inputs, confidences = [], [], []
-    for index, name in enumerate(wrap(names, desc=f'{category}: reading', unit='sample')):
+    for index, name in enumerate(wrap(names, desc=f'{category}: PCD, coverage', unit='sample')):
         sample = paintnet.read_sample(Path(data_root) / category / name)
         prediction = read_prediction(pred_root, category, name)
         norm = Normalization.for_mesh(sample.mesh.vertices, scale)
@@ -179,7 +179,11 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
                                 gt_paths=sample.paths,
                                 pred_paths=[prediction.paths[k] for k in keep])
         samples.append(score)
-    fscores = ap_dtw.dataset_fscores(ap_inputs, workers=options.workers, delta=options.delta,
+    fscore_progress = None if progress is None else (
+        lambda iterable, **kwargs: progress(iterable, desc=f'{category}: AP_DTW',
+                                            unit='sample', **kwargs))
+    fscores = ap_dtw.dataset_fscores(ap_inputs, workers=options.workers,
+                                     progress=fscore_progress, delta=options.delta,
                                      theta_deg=options.theta_deg)
     for score, matrix in zip(samples, fscores):
         score.best_fscores = (matrix.max(axis=0).tolist() if matrix.size else
