@@ -77,6 +77,8 @@ from ruckig import InputParameter, Result, Ruckig, RuckigError
 from ruckig import Trajectory as RuckigTrajectory
 from scipy.interpolate import BSpline, CubicHermiteSpline, splprep
 
+# The verified quantities, in the order of the planning limits.
+LIMIT_NAMES = ('speed', 'acceleration', 'jerk', 'angular velocity', 'angular acceleration')
 # The gun fires where the speed is within this fraction of spray_speed.
 SPRAY_SPEED_BAND = 0.02
 # Bounded re-planning after a failed verification (scale the offending limit down each time).
@@ -108,7 +110,7 @@ UNIT_TOLERANCE = 1e-3
 # Consecutive input directions turning more than this (rad) are refused as a flip.
 MAX_DIRECTION_STEP = math.radians(135.0)
 # Refuse trajectories with more samples than this (a path that would take hours).
-MAX_SAMPLES = 500_000
+MAX_SAMPLES = 250_000
 # Noise below these (m, rad) is not smoothed (interpolation is exact and fast).
 NOISE_FLOOR_POSITION = 1e-6
 NOISE_FLOOR_DIRECTION = math.radians(0.1)
@@ -921,8 +923,10 @@ def retime_path(path, limits=None):
     failures = []
     replans = 0
     weights = np.ones(len(poses))
-    for attempt in range(FIT_ATTEMPTS):
+    attempt = 0
+    while attempt < FIT_ATTEMPTS:
         smoothing = 1.0 if attempt < FIT_ATTEMPTS - 1 else 0.0
+        attempt += 1
         geometry = _fit_geometry(poses, first_row, last_row, limits, smoothing, weights)
         if geometry is None:
             failures.append(f'fit {attempt}: degenerate fit')
@@ -934,6 +938,7 @@ def retime_path(path, limits=None):
             continue
         planning = list(limit_values)
         too_long = False
+        previous_worst = math.inf
         # Driving at the caps everywhere is a lower bound of the duration: refuse hour-long
         # trajectories before planning them (less smoothing would only be slower).
         cap = _speed_caps(geometry, planning)
@@ -966,6 +971,14 @@ def retime_path(path, limits=None):
             if not finite:
                 failures.append(f'fit {attempt}: non-finite samples')
                 break
+            if max(ratios) > 0.99 * previous_worst:
+                # Tightening does not help (e.g. a cusp at the lowest speed cap): reject.
+                worst = int(np.argmax(ratios))
+                failures.append(f'fit {attempt}: {LIMIT_NAMES[worst]} {measured[worst]:.4g} '
+                                f'stays over its limit {limit_values[worst]:.4g}')
+                finite = False
+                break
+            previous_worst = max(ratios)
             replans += 1
             for index, ratio in enumerate(ratios):
                 if ratio > 1.0 + VERIFY_TOLERANCE:
@@ -973,15 +986,16 @@ def retime_path(path, limits=None):
                     # that, so the cruise stays in the spraying band; the rest by 3 % more.
                     planning[index] *= (1.0 - 1e-5) / ratio if index == 0 else 0.97 / ratio
         else:
-            names = ('speed', 'acceleration', 'jerk', 'angular velocity', 'angular acceleration')
             worst = int(np.argmax(ratios))
-            failures.append(f'fit {attempt}: {names[worst]} {measured[worst]:.4g} '
+            failures.append(f'fit {attempt}: {LIMIT_NAMES[worst]} {measured[worst]:.4g} '
                             f'over its limit {limit_values[worst]:.4g} after {MAX_REPLANS} '
                             f'replans')
+            attempt = max(attempt, FIT_ATTEMPTS - 1)  # reweighting would refit the same
             continue
         if too_long:
             break  # fits with less smoothing would only be slower
         if not finite:
+            attempt = max(attempt, FIT_ATTEMPTS - 1)  # reweighting would refit the same
             continue
         # Trajectory to input polyline (the samples), input vertices to the curve (the fit).
         window = 1

@@ -351,6 +351,16 @@ def test_spray_like_random_paths_are_retimed():
         assert trajectory.max_deviation <= limits.max_deviation + 3 * limits.position_noise
 
 
+@pytest.mark.timeout(60)
+def test_jumbled_points_are_refused_not_hung_on():
+    # 200 poses scattered in a 1 m cube: sharp corners everywhere, a trajectory of hours.
+    generator = np.random.default_rng(2)
+    path = np.concatenate([generator.uniform(-0.5, 0.5, (200, 3)), np.tile(DOWN, (200, 1))],
+                          axis=1)
+    with pytest.raises(RetimeError, match='would last'):
+        retime_path(path, RetimeLimits())
+
+
 def test_impossible_deviation_raises_retime_error():
     # An arc's interpolating spline leaves its chords by the sagitta, more than 1 nm.
     angles = np.linspace(0.0, math.pi, 12)
