@@ -116,12 +116,12 @@ def _stream_data(config, model_config, dist_info, total_samples):
     scale = procedural_scale_factor(categories)
     stream = StreamingParts(categories, seed_start=config.stream_seed_start,
                             num_points=model_config.num_points, scale=scale,
-                            length=max(total_samples, 1))
+                            length=max(total_samples, 1), centre=config.centre)
     heldout = []
     if dist_info.is_main:
         heldout_stream = StreamingParts(categories, seed_start=config.heldout_seed_start,
                                         num_points=model_config.num_points, scale=scale,
-                                        length=config.heldout_size)
+                                        length=config.heldout_size, centre=config.centre)
         train_last = config.stream_seed_start + total_samples // len(categories)
         if config.heldout_seed_start <= train_last and \
                 config.stream_seed_start <= config.heldout_seed_start + config.heldout_size:
@@ -148,11 +148,12 @@ def _folder_data(root, config, model_config, dist_info):
     scale = paintnet.dataset_scale_factor(root, categories)
     train_set = paintnet.PaintNetDataset(root, categories, 'train',
                                          num_points=model_config.num_points, scale=scale,
-                                         resample_each_epoch=True)
+                                         resample_each_epoch=True, centre=config.centre)
     heldout = []
     if dist_info.is_main:
         test_set = paintnet.PaintNetDataset(root, categories, 'test',
-                                            num_points=model_config.num_points, scale=scale)
+                                            num_points=model_config.num_points, scale=scale,
+                                            centre=config.centre)
         count = min(config.heldout_size, len(test_set))
         # evenly spread over the test split (which lists categories one after another)
         picks = sorted({int(i) for i in

@@ -103,9 +103,16 @@ class TrainConfig:
     stream_epoch_size: int = 4096
     stream_seed_start: int = 10_000_000
     heldout_seed_start: int = 500_000_000
+    # Where clouds and paths are centred before scaling: 'vertices' (mesh-vertex mean, the
+    # PaintNet convention) or 'surface' (area-weighted surface centroid, which is what the
+    # planner's run-time centring on the scanned cloud's mean estimates; they differ by a few
+    # cm on windows and shelves). Stored in the checkpoint metadata with the rest.
+    centre: str = 'vertices'
 
     def __post_init__(self):
         """Validate every field; errors name the ``train.<field>``."""
+        if self.centre not in ('vertices', 'surface'):
+            raise ValueError(f"train.centre must be 'vertices' or 'surface', got {self.centre!r}")
         if not isinstance(self.augment, AugmentConfig):
             if not isinstance(self.augment, dict):
                 raise ValueError('train.augment must be a mapping')
