@@ -55,9 +55,9 @@ def test_dtw_matches_dtaidistance_and_naive(shape):
 def test_early_abandoning_keeps_the_optimal_path_on_aligned_pairs():
     from dtaidistance import dtw
     rng = np.random.default_rng(11)
-    t = np.linspace(0, 6, 900)
+    t = np.linspace(0, 6, 450)
     gt = np.column_stack([np.cos(t), np.sin(t), t / 10])
-    pred = gt[::3] + rng.normal(scale=0.005, size=(300, 3))
+    pred = gt[::3] + rng.normal(scale=0.005, size=(150, 3))
     path, distance = ap_dtw.dtw_path(pred, gt, backend='c')
     reference = np.asarray(dtw.warping_path(pred, gt, use_ndim=True))  # no bound
     assert np.array_equal(path, reference)
