@@ -172,10 +172,11 @@ class RetimeLimits:
     control_period: float = 0.004
     # Straight extension (m) along each end tangent, not sprayed, for ramps off the part.
     overtravel: float = 0.0
-    # Expected noise (m, standard deviation per coordinate) of the input deposition points;
-    # sets the smoothing spline's residual budget. 0: interpolate the poses.
+    # Largest noise (m, standard deviation per coordinate) of the input deposition points
+    # that is smoothed away; the level smoothed is the smaller of this and the level
+    # estimated from the path itself. 0: interpolate the poses.
     position_noise: float = 0.5e-3
-    # Expected noise (rad, standard deviation per component) of the input spray directions.
+    # The same for the spray directions (rad, standard deviation per component).
     direction_noise: float = math.radians(1.0)
     # Largest accepted distance (m) between the trajectory and the input polyline, beyond the
     # 3 standard deviations of pose noise the smoothing removes (noisy vertices lie off the
