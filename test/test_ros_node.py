@@ -51,7 +51,7 @@ def nodes(checkpoint):
     common = {'cloud_reliability': 'reliable', 'confidence_threshold': 0.0}
     processes = {
         'auto': PlannerProcess(checkpoint, common),
-        'manual': PlannerProcess(checkpoint, {**common, 'auto_plan': 'false'}),
+        'manual': PlannerProcess(checkpoint, {**common, 'auto_plan': 'false', 'max_paths': 2}),
     }
     clients = {}
     try:
