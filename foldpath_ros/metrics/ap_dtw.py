@@ -350,6 +350,8 @@ def sample_fscores(predictions, gt_paths, delta=DELTA, theta_deg=THETA_DEG, back
                 if pred_tree is None:
                     pred_tree = cKDTree(pred[:, :3])
                 precision_bound = _within_fraction(pred[:, :3], gt_trees[k], delta)
+                if 2 * precision_bound / (precision_bound + 1) < min_fscore:
+                    continue  # even a perfect recall could not lift F to min_fscore
                 recall_bound = _within_fraction(gt[:, :3], pred_tree, delta)
                 total = precision_bound + recall_bound
                 if total == 0 or 2 * precision_bound * recall_bound / total < min_fscore:
