@@ -191,7 +191,8 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     Run a checkpoint on a split and write every query's path in the predictions layout.
 
     Inputs are the data set's normalised clouds (``checkpoint.normalization_scale``, each
-    centred on its mesh-vertex mean) at ``config.num_points`` points; the paths are sampled at
+    centred as the checkpoint's ``train_config.centre`` says, mesh-vertex mean by default) at
+    ``config.num_points`` points; the paths are sampled at
     ``s = linspace(-1, 1, config.test_waypoints)`` and mapped back to metres.
 
     Returns
@@ -209,11 +210,13 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     loaded = load_checkpoint(checkpoint, device=device)
     config = loaded.config
     s = torch.linspace(-1.0, 1.0, config.test_waypoints, device=device)  # (T,)
+    # centre the clouds as the model was trained (train.centre in its metadata)
+    centre = (loaded.metadata.get('train_config') or {}).get('centre', 'vertices')
     count = 0
     for category in categories:
         dataset = PaintNetDataset(data, [category], split=split,
                                   num_points=config.num_points,
-                                  scale=loaded.normalization_scale)
+                                  scale=loaded.normalization_scale, centre=centre)
         indices = list(range(len(dataset)))[:max_samples]
         batches = [indices[i:i + batch_size] for i in range(0, len(indices), batch_size)]
         wrap = progress or (lambda iterable, **_: iterable)
