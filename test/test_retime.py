@@ -192,7 +192,7 @@ def test_overtravel_moves_the_ramps_off_the_path():
 # Rasters
 
 
-PASSES, WIDTH, PITCH = 4, 1.2, 0.025
+PASSES, WIDTH, PITCH = 4, 1.5, 0.025
 
 
 def pass_mask(positions):
@@ -224,7 +224,7 @@ def test_raster_fraction_bound_is_achievable():
             + limits.max_acceleration / limits.max_jerk)
     ramp_length = 0.5 * (band + turn_speed) * ramp
     best = 1 - (2 * (PASSES - 1) * ramp_length) / (PASSES * WIDTH)
-    assert 0.9 < best < 0.96
+    assert 0.9 < best < 0.97
 
 
 def test_raster_with_u_turns_keeps_limits_path_and_spray_speed():
