@@ -320,7 +320,7 @@ def _with_overtravel(poses, length, overtravel):
     if overtravel <= 0:
         return poses, 0, len(poses) - 1
     spacing = length / (len(poses) - 1)
-    count = max(2, int(math.ceil(overtravel / spacing)))
+    count = min(1000, max(2, int(math.ceil(overtravel / spacing))))
     steps = np.linspace(overtravel, overtravel / count, count)  # (C,) far to near
     head_tangent = _end_tangent(poses[:, :3], length)
     tail_tangent = _end_tangent(poses[::-1, :3], length)
@@ -964,7 +964,7 @@ def retime_path(path, limits=None):
             analytic = (_norms(velocities).max(),
                         _norms(accelerations).max(), 0.0,
                         _norms(omegas).max(), 0.0)
-            measured = [max(a, b) for a, b in zip(fd, analytic)]
+            measured = [float(max(a, b)) for a, b in zip(fd, analytic)]
             finite = np.all(np.isfinite(positions)) and np.all(np.isfinite(measured))
             ratios = [m / limit for m, limit in zip(measured, limit_values)]
             if finite and max(ratios) <= 1.0 + VERIFY_TOLERANCE:
