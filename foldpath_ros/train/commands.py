@@ -94,7 +94,9 @@ def _configs(args):
                                  f'{run_config}; a resumed run keeps its settings')
             train[key] = value
         data = args.data or document.get('data')
-        if args.data and document.get('data') and args.data != document['data']:
+        stored = document.get('data')
+        # a folder may move (another machine); switching between stream and folder may not
+        if args.data and stored and args.data != stored and 'stream' in (args.data, stored):
             raise ValueError(f'--resume: the run trained on --data {document["data"]}, '
                              f'not {args.data}')
         return model_config, TrainConfig.from_dict(train, f'{run_config}: train'), data
