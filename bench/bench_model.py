@@ -11,10 +11,14 @@ Reports, for each preset (``configs/<name>.yaml``):
   samples/s.
 
 Then the point-cloud primitives: farthest point sampling (fpsample's QuickFPS, which the model
-uses on the CPU, against the vectorised torch loop) and ball query (``topk`` against the
-textbook full sort). Run: ``python bench/bench_model.py`` (``--help`` for options).
+uses on the CPU, against the vectorised torch loop) and ball query (the KD-tree the model uses
+on the CPU and the torch ``topk`` search, against the textbook full sort).
+
+Run: ``python bench/bench_model.py`` (``--help`` for options). On a shared machine add
+``--threads 1 --cpu-time`` for figures that other processes' load does not distort.
 """
 import argparse
+import os
 from pathlib import Path
 import time
 
@@ -25,6 +29,7 @@ import numpy as np
 import torch
 
 CONFIGS = Path(__file__).resolve().parents[1] / 'configs'
+CLOCK = time.perf_counter
 
 
 def box_surface(num_points, seed=0, size=(2.0, 1.2, 0.6)):
@@ -44,14 +49,20 @@ def box_surface(num_points, seed=0, size=(2.0, 1.2, 0.6)):
     return torch.from_numpy(points.astype(np.float32)).unsqueeze(0)  # (1, P, 3)
 
 
-def best_ms(function, repeats):
-    """Return the best wall time of ``function()`` over ``repeats`` runs, in ms (1 warm-up)."""
+def best_ms(function, repeats, clock=None):
+    """
+    Return the best time of ``function()`` over ``repeats`` runs, in ms (1 warm-up).
+
+    ``clock`` defaults to the module's ``CLOCK``: wall time, or this process's CPU time with
+    ``--cpu-time`` (robust when other processes share the cores; use it with 1 thread).
+    """
+    clock = clock or CLOCK
     function()
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         function()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return min(times) * 1e3
 
 
@@ -146,10 +157,14 @@ def bench_primitives(args):
         first = index[..., :1].expand_as(index)
         return torch.where(index == cloud.shape[1], first, index)
 
-    topk_ms = best_ms(lambda: pointnet2.ball_query(centroids, cloud, 0.1, 32), args.repeats)
+    tree_ms = best_ms(lambda: pointnet2.ball_query_kdtree(centroids, cloud, 0.1, 32),
+                      args.repeats)
+    topk_ms = best_ms(lambda: pointnet2.ball_query_torch(centroids, cloud, 0.1, 32),
+                      args.repeats)
     sort_ms = best_ms(textbook, args.repeats)
-    print(f'ball query 5120 pts, 1024 centroids, K=32: topk {topk_ms:.2f} ms, textbook '
-          f'full sort {sort_ms:.2f} ms, speed-up {sort_ms / topk_ms:.1f}x')
+    print(f'ball query 5120 pts, 1024 centroids, K=32: KD-tree (CPU default) {tree_ms:.2f} ms, '
+          f'torch topk {topk_ms:.2f} ms, textbook full sort {sort_ms:.2f} ms; speed-up vs '
+          f'textbook {sort_ms / tree_ms:.1f}x (KD-tree), {sort_ms / topk_ms:.1f}x (topk)')
 
 
 def main(argv=None):
@@ -163,9 +178,17 @@ def main(argv=None):
     parser.add_argument('--train-batch', type=int, default=16, help='0 skips the train step')
     parser.add_argument('--train-waypoints', type=int, default=32)
     parser.add_argument('--skip-primitives', action='store_true')
+    parser.add_argument('--cpu-time', action='store_true',
+                        help='time with process CPU time instead of wall time')
     args = parser.parse_args(argv)
+    global CLOCK
+    if args.cpu_time:
+        CLOCK = time.process_time
     torch.set_num_threads(args.threads)
-    print(f'torch {torch.__version__}, {torch.get_num_threads()} threads')
+    load = ', '.join(f'{value:.1f}' for value in os.getloadavg())
+    print(f'torch {torch.__version__}, {torch.get_num_threads()} threads, '
+          f'{"CPU" if args.cpu_time else "wall"} time, load average {load} '
+          f'on {os.cpu_count()} CPUs')
     for name in args.presets:
         bench_preset(name, args)
     if not args.skip_primitives:

@@ -206,7 +206,9 @@ class SetAbstraction(nn.Module):
         per_centroid = self.offset_proj.bias - centroids @ weight.t()  # (B, S, C1)
         hidden = gather_points(per_point, neighbour_index) + per_centroid.unsqueeze(2)
         hidden = self.mlp(self.first_tail(hidden))  # (B, S, K, Cout)
-        return centroids, hidden.max(dim=2).values  # (B, S, 3), (B, S, Cout)
+        # max().values has the cheaper backward (a scatter); amax the cheaper forward
+        pooled = hidden.max(dim=2).values if torch.is_grad_enabled() else hidden.amax(dim=2)
+        return centroids, pooled  # (B, S, 3), (B, S, Cout)
 
 
 class FeaturePropagation(nn.Module):
