@@ -57,10 +57,13 @@ def bench_ap(samples, workers, subset):
     workload, confidences = build_ap_workload(samples)
     built = time.perf_counter() - start
     pairs = sum(len(p) * len(g) for p, g in workload)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), os.times()
     fscores = ap_dtw.dataset_fscores(workload, workers=workers)
     summary = ap_dtw.ap_summary(fscores, confidences)
     fast = time.perf_counter() - start
+    cpu_end = os.times()
+    cpu = sum(getattr(cpu_end, f) - getattr(cpu_start, f)
+              for f in ('user', 'system', 'children_user', 'children_system'))
 
     picked = list(range(0, samples, max(1, samples // subset)))[:subset]
     subset_pairs = sum(len(workload[i][0]) * len(workload[i][1]) for i in picked)
@@ -79,6 +82,8 @@ def bench_ap(samples, workers, subset):
     print(f'  workload built in {built:.1f} s (not timed below)')
     print(f'  pruned + compiled DTW, {workers} workers: {fast:.2f} s   (target < 30 s)  '
           f'AP_DTW {summary["AP_DTW"]:.1f}, AP50 {summary["AP_DTW_50"]:.1f}')
+    print(f'  CPU time of all processes: {cpu:.1f} s (on an otherwise idle machine the wall '
+          f'time is about CPU / {workers}; load average now {os.getloadavg()[0]:.1f})')
     print(f'  baseline unpruned numpy DTW, 1 process: {baseline_subset:.2f} s on {len(picked)} '
           f'samples ({subset_pairs} pairs) -> {baseline:.0f} s for all {pairs} pairs')
     print(f'  speed-up: {baseline / fast:.1f}x')
