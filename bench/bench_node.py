@@ -186,12 +186,13 @@ class Recorder:
         return None
 
     def close(self):
-        """Shut the client down."""
+        """Shut the client down (context first, so the spinning thread returns)."""
         import rclpy
 
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=5.0)
         self.executor.shutdown(timeout_sec=2.0)
         self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
 
 
 def percentile(values, q):

@@ -287,10 +287,10 @@ class PlannerClient:
         return self.wait_for(find, timeout, 'matching diagnostics')
 
     def close(self):
-        """Shut the client down."""
+        """Shut the client down (context first, so the spinning thread returns)."""
         import rclpy
 
-        self.executor.shutdown(timeout_sec=2.0)
-        self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
         self._spinner.join(timeout=5.0)
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()

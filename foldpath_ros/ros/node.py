@@ -14,6 +14,7 @@ Run: ``ros2 run foldpath_ros planner --ros-args -p model_path:=X.safetensors`` (
 """
 from dataclasses import dataclass
 import math
+import os
 import sys
 import threading
 import time
@@ -24,6 +25,7 @@ from foldpath_ros.planner import (NOZZLE_AXES, PlanInputError, Planner, PlannerS
                                   shipped_model_path)
 from foldpath_ros.ros import messages
 from foldpath_ros.ros.cloud import CloudError, decode_cloud, MAX_CLOUD_POINTS
+from foldpath_ros.ros.dds_profile import install_writer_profile
 from nav_msgs.msg import Path as PathMessage
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -467,6 +469,15 @@ class PlannerNode(Node):
 
 def main(args=None):
     """Run the planner node until SIGINT; return the exit status (0 on a clean stop)."""
+    profile = install_writer_profile()
+    try:
+        return _run(args)
+    finally:
+        if profile:
+            os.unlink(profile)
+
+
+def _run(args):
     rclpy.init(args=args)
     try:
         node = PlannerNode()
