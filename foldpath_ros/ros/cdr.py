@@ -46,14 +46,20 @@ class _Sequence:
         """``items``: [(kind, size bytes)]; elements follow each other from data ``start``."""
         self.items = items
         layouts = {residue: _layout(items, residue) for residue in (0, 4)}
-        starts = np.empty(count, np.int64)  # (K,) data offsets of the elements
-        residues = np.empty(count, np.int64)
-        offset = start
-        for k in range(count):
-            residue = offset % 8
-            starts[k], residues[k] = offset, residue
-            offset += layouts[residue][1]
-        self.end = offset
+        # The start residue (mod 8) of element k+1 depends only on element k's: the sequence
+        # becomes periodic within two steps, so build it from its prefix and cycle.
+        residues, seen, residue = [], {}, start % 8
+        while len(residues) < count and residue not in seen:
+            seen[residue] = len(residues)
+            residues.append(residue)
+            residue = (residue + layouts[residue][1]) % 8
+        residues = np.array(residues, np.int64)
+        if len(residues) < count:
+            cycle = residues[seen[residue]:]
+            residues = np.concatenate([residues, np.resize(cycle, count - len(residues))])
+        sizes = np.where(residues == 0, layouts[0][1], layouts[4][1])  # (K,) bytes
+        starts = start + np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.end = start + int(sizes.sum())
         self.groups = []  # (element indices, absolute field offsets per item)
         for residue, (offsets, _) in layouts.items():
             index = np.flatnonzero(residues == residue)

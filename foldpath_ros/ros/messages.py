@@ -135,18 +135,34 @@ def quaternions_of(rotations):
     return quaternions
 
 
-def angular_velocities_of(rotations, times):
-    """Return the frame's angular velocity ``(K, 3)`` rad/s from rotations over ``times``."""
-    count = len(rotations)
+def _angular_velocities_from_quaternions(quaternions, times):
+    """Return the angular velocity ``(K, 3)`` rad/s (world frame) of quaternions (x, y, z, w)."""
+    count = len(quaternions)
     if count < 2:
         return np.zeros((count, 3))
-    steps = np.diff(times)
-    relative = Rotation.from_matrix(rotations[1:]) * Rotation.from_matrix(rotations[:-1]).inv()
-    middle = relative.as_rotvec() / np.maximum(steps, 1e-12)[:, None]  # (K-1, 3) world frame
+    after, before = quaternions[1:], quaternions[:-1]
+    # Relative rotation after * conj(before), as (x, y, z, w) per step.
+    vector = (before[:, 3:] * after[:, :3] - after[:, 3:] * before[:, :3]
+              - np.cross(after[:, :3], before[:, :3]))  # (K-1, 3)
+    scalar = (after * before).sum(axis=1)  # (K-1,)
+    sign = np.where(scalar < 0, -1.0, 1.0)  # shortest rotation
+    vector, scalar = vector * sign[:, None], scalar * sign
+    norm = np.linalg.norm(vector, axis=1)
+    angle = 2.0 * np.arctan2(norm, scalar)  # (K-1,) rad
+    factor = np.where(norm > 1e-12, angle / np.maximum(norm, 1e-300), 2.0)
+    middle = vector * (factor / np.maximum(np.diff(times), 1e-12))[:, None]  # (K-1, 3)
     omega = np.empty((count, 3))
     omega[0], omega[-1] = middle[0], middle[-1]
     omega[1:-1] = 0.5 * (middle[1:] + middle[:-1])
     return omega
+
+
+def angular_velocities_of(rotations, times):
+    """Return the frame's angular velocity ``(K, 3)`` rad/s from rotations over ``times``."""
+    if len(rotations) == 0:
+        return np.zeros((0, 3))
+    return _angular_velocities_from_quaternions(
+        Rotation.from_matrix(rotations).as_quat(), np.asarray(times, dtype=np.float64))
 
 
 @dataclass
@@ -171,8 +187,8 @@ def tool_samples(trajectory, tcp_standoff=0.0, nozzle_axis='+z'):
                                          1e-12)
     velocities = np.asarray(trajectory.velocities, dtype=np.float64)
     accelerations = np.asarray(trajectory.accelerations, dtype=np.float64)
-    rotations = tool_rotations(points, directions, nozzle_axis)
-    omega = angular_velocities_of(rotations, t)
+    quaternions = quaternions_of(tool_rotations(points, directions, nozzle_axis))
+    omega = _angular_velocities_from_quaternions(quaternions, t)
     alpha = np.gradient(omega, t, axis=0) if len(t) > 2 else np.zeros_like(omega)
     positions = points
     if tcp_standoff:
@@ -182,7 +198,7 @@ def tool_samples(trajectory, tcp_standoff=0.0, nozzle_axis='+z'):
             velocities = velocities - tcp_standoff * direction_rate
             accelerations = accelerations - tcp_standoff * np.gradient(direction_rate, t,
                                                                        axis=0)
-    return ToolSamples(t=t, positions=positions, quaternions=quaternions_of(rotations),
+    return ToolSamples(t=t, positions=positions, quaternions=quaternions,
                        velocities=velocities, accelerations=accelerations,
                        angular_velocities=omega, angular_accelerations=alpha)
 
