@@ -247,13 +247,20 @@ def main(argv=None):
     # Baseline in this process: the core alone on the same cloud.
     planner = Planner.from_checkpoint(model, settings=PlannerSettings(
         confidence_threshold=threshold, max_paths=max_paths))
-    planner.warm_up()
-    core_ms, core_paths = [], 0
-    for _ in range(10):
-        started = time.perf_counter()
-        plan = planner.plan(decode_cloud(encode_cloud(points)))
-        core_ms.append((time.perf_counter() - started) * 1e3)
-        core_paths = plan.num_paths
+    core_ms, plans = [], []
+
+    def baseline():
+        planner.warm_up()
+        for _ in range(10):
+            started = time.perf_counter()
+            plans.append(planner.plan(decode_cloud(encode_cloud(points))))
+            core_ms.append((time.perf_counter() - started) * 1e3)
+    # On a worker thread, as in the node (torch's OpenMP pool behaves differently there: on
+    # this shared 2-core machine the main thread ran the network up to 10x slower).
+    worker = threading.Thread(target=baseline)
+    worker.start()
+    worker.join()
+    plan, core_paths = plans[-1], plans[-1].num_paths
     print(f'core Planner.plan (baseline): p50 {percentile(core_ms, 50):.0f} ms, min '
           f'{min(core_ms):.0f} ms over 10, '
           f'{core_paths} paths; stages ' + ', '.join(
