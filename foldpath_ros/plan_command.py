@@ -125,7 +125,11 @@ def plan_table(plan):
 def plan_command(args):
     """Run ``foldpath plan``; returns the exit status."""
     import json
+    import os
 
+    # On shared CPUs OpenMP's default spin-waiting made the network ~6x slower on the main
+    # thread (measured: 1.2-1.5 s vs 0.19 s); it must be set before torch starts its pool.
+    os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
     import torch
 
     from foldpath_ros.planner import Planner, PlannerSettings, shipped_model_path
