@@ -9,3 +9,6 @@ case ":${AMENT_PREFIX_PATH:-}:" in
 esac
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 unset _fp_repo _fp_venv
+# OpenMP threads that spin while waiting starve each other on a loaded 2-core machine (torch on
+# the main thread ran the small network ~6x slower); passive waiting costs little when idle.
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"

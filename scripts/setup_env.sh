@@ -46,6 +46,6 @@ done
 # `ros2 run foldpath_ros planner` looks for <prefix>/lib/foldpath_ros/planner; pip puts console
 # scripts in bin/. Link them so the ament lookup finds an executable.
 mkdir -p "$venv/lib/foldpath_ros"
-for exe in planner foldpath; do
+for exe in planner foldpath demo_cell; do
     ln -sf "../../bin/$exe" "$venv/lib/foldpath_ros/$exe"
 done
