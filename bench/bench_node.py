@@ -265,7 +265,7 @@ def main(argv=None):
           f'{min(core_ms):.0f} ms over 10, '
           f'{core_paths} paths; stages ' + ', '.join(
               f'{k} {v:.0f}' for k, v in plan.timings.items()))
-    del planner
+    planner = None  # free the in-process model before the node starts
 
     namespace = f'/bench_{uuid.uuid4().hex[:6]}'
     log = open(Path(scratch) / 'planner.log', 'w')

@@ -10,9 +10,9 @@ from foldpath_ros.planner import Plan, PlannerSettings
 from foldpath_ros.retime import retime_path, RetimeLimits
 from foldpath_ros.ros import cdr, messages
 from nav_msgs.msg import Path
-from rclpy.serialization import deserialize_message
 import numpy as np
 import pytest
+from rclpy.serialization import deserialize_message
 from scipy.spatial.transform import Rotation
 from std_msgs.msg import Header
 from trajectory_msgs.msg import MultiDOFJointTrajectory

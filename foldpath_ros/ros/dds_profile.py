@@ -33,8 +33,8 @@ _PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILE
 def install_writer_profile(environ=os.environ):
     """Install the profile for Fast DDS unless configured otherwise; return its path or None."""
     middleware = environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-    if not middleware.startswith('rmw_fastrtps') or any(environ.get(name)
-                                                       for name in _PROFILE_VARIABLES):
+    configured = any(environ.get(name) for name in _PROFILE_VARIABLES)
+    if not middleware.startswith('rmw_fastrtps') or configured:
         return None
     handle, path = tempfile.mkstemp(prefix='foldpath_planner_fastdds_', suffix='.xml')
     with os.fdopen(handle, 'w') as stream:

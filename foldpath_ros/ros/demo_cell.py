@@ -131,7 +131,7 @@ class DemoCell(Node):
                 if msg.markers and msg.markers[0].header.stamp == stamp:
                     return msg
             return None
-        markers = self.spin_until(fresh_markers, timeout, 'the planner\'s markers')
+        markers = self.spin_until(fresh_markers, timeout, "the planner's markers")
         count = sum(1 for marker in markers.markers if marker.ns == 'paths')
         self.watch_slots(count)
 
