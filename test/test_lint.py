@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-CHECKED = [str(REPO / name) for name in ('foldpath_ros', 'test', 'bench', 'setup.py')
+CHECKED = [str(REPO / name) for name in ('foldpath_ros', 'test', 'bench', 'scripts', 'setup.py')
            if (REPO / name).exists()]
 
 
