@@ -21,6 +21,8 @@ def render_plan(out_path, paths, confidences=None, points=None, vertices=None, f
     from matplotlib import pyplot as plt
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
+    from foldpath_ros.data.render import frame_axes
+
     paths = [np.asarray(path, dtype=np.float64) for path in paths]
     clouds = [path[:, :3] for path in paths if len(path)]
     if vertices is not None:
@@ -60,15 +62,7 @@ def render_plan(out_path, paths, confidences=None, points=None, vertices=None, f
             ax.quiver(tails[:, 0], tails[:, 1], tails[:, 2], path[rows, 3], path[rows, 4],
                       path[rows, 5], length=arrow_length, color=colour, linewidth=0.8,
                       arrow_length_ratio=0.3)
-    centre, half = (lo + hi) / 2.0, extent / 2.0
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(centre[2] - half, centre[2] + half)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel('x [m]')
-    ax.set_ylabel('y [m]')
-    ax.set_zlabel('z [m]')
-    ax.view_init(elev=elevation, azim=azimuth)
+    frame_axes(ax, lo, hi, elevation, azimuth)
     ax.set_title(title or f'{len(paths)} paths (execution order: confidence)')
     if paths and len(paths) <= 20:
         ax.legend(loc='upper left', fontsize=7, title='path: confidence'

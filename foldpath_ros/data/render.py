@@ -6,6 +6,20 @@ Uses matplotlib's 3-D axes with the non-interactive Agg backend; metres on the a
 import numpy as np
 
 
+def frame_axes(ax, lo, hi, elevation, azimuth):
+    """Frame 3-D axes on a cube around the box ``lo``..``hi`` (metres), labelled, with a view."""
+    centre = (np.asarray(lo) + np.asarray(hi)) / 2.0
+    half = max(float(np.max(np.asarray(hi) - np.asarray(lo))), 1e-3) / 2.0
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel('x [m]')
+    ax.set_ylabel('y [m]')
+    ax.set_zlabel('z [m]')
+    ax.view_init(elev=elevation, azim=azimuth)
+
+
 def render_sample(vertices, faces, paths, out_path, title='', arrows_per_path=6,
                   arrow_length=None, elevation=25.0, azimuth=-60.0):
     """
@@ -43,16 +57,7 @@ def render_sample(vertices, faces, paths, out_path, title='', arrows_per_path=6,
         tails = p[idx, :3] - arrow_length * p[idx, 3:]  # (A, 3) gun side
         ax.quiver(tails[:, 0], tails[:, 1], tails[:, 2], p[idx, 3], p[idx, 4], p[idx, 5],
                   length=arrow_length, color=colour, linewidth=0.8, arrow_length_ratio=0.3)
-    centre = (lo + hi) / 2.0
-    half = extent / 2.0
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(centre[2] - half, centre[2] + half)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel('x [m]')
-    ax.set_ylabel('y [m]')
-    ax.set_zlabel('z [m]')
-    ax.view_init(elev=elevation, azim=azimuth)
+    frame_axes(ax, lo, hi, elevation, azimuth)
     ax.set_title(title or f'{len(paths)} paths')
     fig.tight_layout()
     fig.savefig(out_path)
