@@ -73,23 +73,23 @@ RECALL_POINTS = np.linspace(0.0, 1.0, 101)
 BACKENDS = ('c', 'numpy')
 
 
-def _as_points(points, name):
-    array = np.asarray(points, dtype=np.float64)
-    if array.ndim != 2 or array.shape[1] != 3 or array.shape[0] == 0:
-        raise ValueError(f'{name}: expected a non-empty (n, 3) point list, got shape '
+def _as_rows(values, width, what, name):
+    """Return ``values`` as a finite, non-empty (n, width) float64 array or raise."""
+    array = np.asarray(values, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != width or array.shape[0] == 0:
+        raise ValueError(f'{name}: expected a non-empty (n, {width}) {what}, got shape '
                          f'{array.shape}')
     if not np.all(np.isfinite(array)):
         raise ValueError(f'{name}: contains non-finite values')
-    return np.ascontiguousarray(array)
+    return array
+
+
+def _as_points(points, name):
+    return np.ascontiguousarray(_as_rows(points, 3, 'point list', name))
 
 
 def _as_poses(poses, name):
-    array = np.asarray(poses, dtype=np.float64)
-    if array.ndim != 2 or array.shape[1] != 6 or array.shape[0] == 0:
-        raise ValueError(f'{name}: expected a non-empty (n, 6) pose list '
-                         f'(x, y, z, dx, dy, dz), got shape {array.shape}')
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f'{name}: contains non-finite values')
+    array = _as_rows(poses, 6, 'pose list (x, y, z, dx, dy, dz)', name)
     norms = np.linalg.norm(array[:, 3:], axis=1)
     if np.any(norms < 1e-9):
         raise ValueError(f'{name}: has a zero-length spray direction')
