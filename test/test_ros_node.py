@@ -168,7 +168,9 @@ def test_replan_while_clouds_stream(nodes, part_points):
     assert all(result.success for result in results), [r.message for r in results]
     client.plan_for(stamps[-1])
     values = client.diagnostics(lambda v: int(v['plans']) >= 3)
-    assert int(values['clouds received']) >= len(stamps)
+    # Best-effort depth-1 delivery may overwrite a queued cloud, so not all 12 need arrive;
+    # the newest did (plan_for above), and every round's replan planned a cloud.
+    assert int(values['clouds received']) >= 3
 
 
 def test_frame_override(nodes, part_points):
