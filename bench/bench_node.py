@@ -9,7 +9,8 @@ a procedural part's cloud and records when every output of its plan arrived (all
    p50 / p95, with the node's stage breakdown (median of each plan's ``/diagnostics``
    timings). Baseline, same run, same cloud: ``Planner.plan`` in this process (the core with
    no ROS); the ratio shows what decoding, message building and DDS add.
-2. **Memory**: the node's RSS (``/proc/<pid>/status``) after the latency phase.
+2. **Memory**: the node's RSS (``/proc/<pid>/status``) after the latency phase, its retiming
+   worker processes included.
 3. **Soak**: ``--soak`` clouds at ``--rate`` Hz (faster than it can plan when the plan takes
    longer than the period: the node must drop older clouds, not queue them). RSS drift from
    the soak's first tenth to its end, the count of dropped clouds, and the backlog: the
@@ -38,12 +39,33 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 
 
-def rss_mb(pid):
-    """Return the resident set size of process ``pid`` in MiB."""
+def _own_rss_mb(pid):
     for line in Path(f'/proc/{pid}/status').read_text().splitlines():
         if line.startswith('VmRSS:'):
             return int(line.split()[1]) / 1024.0
     raise RuntimeError(f'no VmRSS for pid {pid}')
+
+
+def _children(pid):
+    children = []
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        listing = task / 'children'
+        if listing.exists():
+            children.extend(int(child) for child in listing.read_text().split())
+    return children
+
+
+def rss_mb(pid):
+    """Return the resident set size (MiB) of process ``pid`` plus all its descendants."""
+    total, stack = 0.0, [pid]
+    while stack:
+        current = stack.pop()
+        try:
+            total += _own_rss_mb(current)
+            stack.extend(_children(current))
+        except (OSError, RuntimeError):
+            continue  # exited meanwhile
+    return total
 
 
 def random_small_checkpoint(folder):
@@ -244,27 +266,37 @@ def main(argv=None):
           f'{max_paths}; '
           f'{os.cpu_count()} CPUs, torch threads {torch.get_num_threads()}')
 
-    # Baseline in this process: the core alone on the same cloud.
+    # Baselines in this process: the core alone on the same cloud, with the node's settings
+    # (path_smoothing 0.02 m, one retiming process per core) and with the raw network poses
+    # retimed one after another in the planning thread (the pipeline before both existed).
     planner = Planner.from_checkpoint(model, settings=PlannerSettings(
-        confidence_threshold=threshold, max_paths=max_paths))
-    core_ms, plans = [], []
+        confidence_threshold=threshold, max_paths=max_paths, retime_workers=0))
+    variants = {'node settings': planner.settings,
+                'raw poses, 1 process': planner.settings.replace(path_smoothing=0.0,
+                                                                 retime_workers=1)}
+    core = {name: ([], []) for name in variants}
 
     def baseline():
         planner.warm_up()
-        for _ in range(10):
-            started = time.perf_counter()
-            plans.append(planner.plan(decode_cloud(encode_cloud(points))))
-            core_ms.append((time.perf_counter() - started) * 1e3)
+        for _ in range(5):
+            for name, settings in variants.items():
+                started = time.perf_counter()
+                plan = planner.plan(decode_cloud(encode_cloud(points)), settings)
+                core[name][0].append((time.perf_counter() - started) * 1e3)
+                core[name][1].append(plan)
     # On a worker thread, as in the node (torch's OpenMP pool behaves differently there: on
     # this shared 2-core machine the main thread ran the network up to 10x slower).
     worker = threading.Thread(target=baseline)
     worker.start()
     worker.join()
-    plan, core_paths = plans[-1], plans[-1].num_paths
-    print(f'core Planner.plan (baseline): p50 {percentile(core_ms, 50):.0f} ms, min '
-          f'{min(core_ms):.0f} ms over 10, '
-          f'{core_paths} paths; stages ' + ', '.join(
-              f'{k} {v:.0f}' for k, v in plan.timings.items()))
+    for name, (times, plans) in core.items():
+        plan = plans[-1]
+        print(f'core Planner.plan ({name}): p50 {percentile(times, 50):.0f} ms, min '
+              f'{min(times):.0f} ms over {len(times)}, {plan.num_paths} paths, '
+              f'{sum(plan.durations()):.0f} s of trajectory; stages ' + ', '.join(
+                  f'{k} {v:.0f}' for k, v in plan.timings.items()))
+    core_ms = core['node settings'][0]
+    raw_ms = core['raw poses, 1 process'][0]
     planner = None  # free the in-process model before the node starts
 
     namespace = f'/bench_{uuid.uuid4().hex[:6]}'
@@ -310,7 +342,8 @@ def main(argv=None):
                 stages.setdefault(stage, []).append(value)
         print(f'\nend-to-end latency over {len(latencies)} clouds: p50 {p50:.0f} ms, p95 '
               f'{p95:.0f} ms (target p50 <= 250 ms: ratio {p50 / 250:.2f}); ratio to the core '
-              f'baseline {p50 / percentile(core_ms, 50):.2f}')
+              f'with the node settings {p50 / percentile(core_ms, 50):.2f}, to the raw '
+              f'in-process core {p50 / percentile(raw_ms, 50):.2f}')
         print('node stage medians (ms): ' + ', '.join(
             f'{stage} {np.median(values):.1f}' for stage, values in stages.items()))
         print(f'node RSS after the latency phase: {rss_after:.0f} MiB (target <= 1536: '

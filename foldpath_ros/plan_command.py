@@ -42,6 +42,12 @@ def register(subparsers):
     parser.add_argument('--spray-speed', type=float, default=None, help='m/s (default 0.3)')
     parser.add_argument('--control-period', type=float, default=None,
                         help='trajectory sample period, s (default 0.01)')
+    parser.add_argument('--path-smoothing', type=float, default=None,
+                        help='Gaussian low-pass of each path along its arc length before '
+                        'retiming, m (default 0.02; 0: the raw network poses)')
+    parser.add_argument('--retime-workers', type=int, default=0,
+                        help='processes retiming the paths in parallel (default 0: one per '
+                        'CPU core, at most 4; 1: in this process)')
     parser.add_argument('--no-trajectories', action='store_true',
                         help='leave the sampled trajectories out of the JSON')
     parser.set_defaults(func=plan_command)
@@ -139,7 +145,8 @@ def plan_command(args):
     changes = {key: value for key, value in (
         ('confidence_threshold', args.threshold), ('max_paths', args.max_paths),
         ('num_waypoints', args.num_waypoints), ('spray_speed', args.spray_speed),
-        ('control_period', args.control_period)) if value is not None}
+        ('control_period', args.control_period), ('path_smoothing', args.path_smoothing),
+        ('retime_workers', args.retime_workers)) if value is not None}
     settings = PlannerSettings(**changes)
     points, mesh = load_part_points(args.input, args.units, args.surface_points, args.seed)
     planner = Planner.from_checkpoint(checkpoint, device=args.device, settings=settings)

@@ -14,9 +14,12 @@ The planner core: a point cloud in metres in, ordered and retimed spray paths ou
 4. run the network at ``num_waypoints`` values of ``s`` equispaced in [-1, 1], skipping the
    path head for queries under ``confidence_threshold``.
 5. keep paths with confidence >= threshold, at most ``max_paths``, highest confidence first.
-6. order them for execution (``foldpath_ros.ordering``), reversing paths where that is shorter.
-7. retime each one (``foldpath_ros.retime``, constant spray speed, jerk-limited).
-8. map everything back to metres in the cloud's frame.
+6. low-pass filter each one along its arc length (``foldpath_ros.path_filter``,
+   ``path_smoothing`` m): the network's millimetre zigzag would otherwise pin the speed.
+7. order them for execution (``foldpath_ros.ordering``), reversing paths where that is shorter.
+8. retime each one (``foldpath_ros.retime``, constant spray speed, jerk-limited), in
+   ``retime_workers`` processes (``foldpath_ros.parallel``).
+9. map everything back to metres in the cloud's frame.
 
 Nothing here imports ROS; the node in ``foldpath_ros.ros.node`` is a thin adapter.
 Bad input raises :class:`PlanInputError` (a ``ValueError``) saying what is wrong.
@@ -108,6 +111,14 @@ class PlannerSettings:
     min_cloud_extent: float = 1e-3
     # Clouds above this many points are thinned (seeded uniform subset) before FPS.
     max_fps_input: int = 100_000
+    # Gaussian low-pass (m, standard deviation along the arc length) applied to each network
+    # path before ordering and retiming (foldpath_ros.path_filter); 0: the raw poses.
+    path_smoothing: float = 0.02
+    # Processes that retime a plan's paths in parallel; 0: one per CPU core (at most 4);
+    # 1: in the planning thread. The workers are started with ``spawn``, which imports the
+    # main module again: a script that plans with more than one worker must keep its
+    # top-level code under ``if __name__ == '__main__':`` (the node and the CLI do).
+    retime_workers: int = 1
 
     def __post_init__(self):
         """Validate every field; raise ValueError naming the field."""
@@ -136,6 +147,11 @@ class PlannerSettings:
             raise ValueError(f'home must be 3 finite coordinates, got {self.home!r}')
         object.__setattr__(self, 'home', home)
         _check_int('max_fps_input', self.max_fps_input, 1)
+        smoothing = self.path_smoothing
+        if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float)) or not (
+                math.isfinite(smoothing) and 0.0 <= smoothing <= 1.0):
+            raise ValueError(f'path_smoothing must be a number in [0, 1] m, got {smoothing!r}')
+        _check_int('retime_workers', self.retime_workers, 0, 64)
 
     def retime_limits(self):
         """Return the ``retime.RetimeLimits`` these settings describe."""
@@ -146,6 +162,12 @@ class PlannerSettings:
             max_jerk=self.max_jerk, max_angular_velocity=self.max_angular_velocity,
             max_angular_acceleration=self.max_angular_acceleration,
             control_period=self.control_period)
+
+    def workers(self):
+        """Return the number of retiming processes (``retime_workers``, 0 resolved)."""
+        from foldpath_ros.parallel import auto_workers
+
+        return self.retime_workers or auto_workers()
 
     def replace(self, **changes):
         """Return a validated copy with ``changes`` applied."""
@@ -318,6 +340,9 @@ class Planner:
         rng = np.random.default_rng(0)
         sphere = rng.normal(size=(2 * settings.input_points, 3))  # (2P, 3)
         sphere *= self.normalization_scale / np.linalg.norm(sphere, axis=1, keepdims=True)
+        from foldpath_ros.parallel import warm_up
+
+        warm_up(settings.workers())
         return self.plan(sphere, settings.replace(max_paths=1))
 
     def prepare_points(self, points, settings=None):
@@ -362,10 +387,12 @@ class Planner:
 
         from foldpath_ros.model.pointnet2 import farthest_point_sample
         from foldpath_ros.ordering import estimate_cell_time, order_paths
-        from foldpath_ros.retime import retime_path
+        from foldpath_ros.parallel import retime_all
+        from foldpath_ros.path_filter import smooth_path
 
         settings = self.resolved(settings)
         limits = settings.retime_limits()
+        workers = settings.workers()
         clock = _Clock()
         num_input = len(points) if hasattr(points, '__len__') else 0
         cloud = self.prepare_points(points, settings)
@@ -403,7 +430,9 @@ class Planner:
             directions = path[:, 3:]
             norms = np.linalg.norm(directions, axis=1, keepdims=True)
             directions = directions / np.maximum(norms, 1e-12)  # (T, 3) unit
-            candidates.append(np.concatenate([positions, directions], axis=1))  # (T, 6)
+            candidate = np.concatenate([positions, directions], axis=1)  # (T, 6)
+            candidates.append(smooth_path(candidate, settings.path_smoothing))
+        clock.lap('smooth')
 
         # Order, then retime each path in its execution direction. A path no trajectory fits
         # (RetimeError / ValueError) is dropped and the rest re-ordered; retimes are cached.
@@ -420,18 +449,16 @@ class Planner:
             else:
                 indices, flags, transit = np.zeros(0, np.int64), np.zeros(0, bool), 0.0
             order_ms += (time.perf_counter() - started) * 1e3
-            failed = []
-            for index, flip in zip(indices, flags):
-                key = (int(index), bool(flip))
-                if key not in retimed:
-                    path = candidates[index][::-1].copy() if flip else candidates[index]
-                    try:
-                        retimed[key] = (path, retime_path(path, limits))
-                    except ValueError as error:  # RetimeError is a ValueError too
-                        retimed[key] = (path, None)
-                        unretimed.append(f'query {int(keep[index])}: {error}')
-                if retimed[key][1] is None:
-                    failed.append(int(index))
+            keys = [(int(index), bool(flip)) for index, flip in zip(indices, flags)]
+            missing = [key for key in keys if key not in retimed]
+            paths = [candidates[index][::-1].copy() if flip else candidates[index]
+                     for index, flip in missing]
+            for key, path, (trajectory, reason) in zip(
+                    missing, paths, retime_all(paths, limits, workers)):
+                retimed[key] = (path, trajectory)
+                if trajectory is None:
+                    unretimed.append(f'query {int(keep[key[0]])}: {reason}')
+            failed = [index for index, flip in keys if retimed[(index, flip)][1] is None]
             if not failed:
                 break
             live = [i for i in live if i not in failed]

@@ -892,6 +892,21 @@ def _finite_difference_maxima(positions, directions, angular_velocities, dt):
     return float(speed), float(accel), float(jerk), float(omega), float(alpha)
 
 
+class _Evaluator:
+    """Exact poses of a planned trajectory at given times (picklable, unlike a closure)."""
+
+    def __init__(self, geometry, phases, duration):
+        self.geometry, self.phases, self.duration = geometry, phases, duration
+
+    def __call__(self, query):
+        """Return poses ``(6,)`` for a scalar time, ``query.shape + (6,)`` otherwise."""
+        flat = np.atleast_1d(query).ravel()
+        arc, rate, accel = _evaluate_phases(self.phases, self.duration, flat)
+        points, units = _poses_at(self.geometry, arc, rate, accel)[:2]
+        out = np.concatenate([points, units], axis=1)  # (Q, 6)
+        return out[0] if np.ndim(query) == 0 else out.reshape(np.shape(query) + (6,))
+
+
 def _reweighted(weights, vertex_distances, allowance):
     """Raise the weights of deposition points farther than half the allowance from the fit."""
     excess = np.maximum(1.0, vertex_distances / (0.5 * allowance))
@@ -1014,20 +1029,14 @@ def retime_path(path, limits=None):
         spraying = ((np.abs(speed - limits.spray_speed) <= SPRAY_SPEED_BAND * limits.spray_speed)
                     & (s >= geometry.spray_start - 1e-9) & (s <= geometry.spray_end + 1e-9))
 
-        def evaluate(query, geometry=geometry, phases=phases, duration=duration):
-            flat = np.atleast_1d(query).ravel()
-            arc, rate, accel = _evaluate_phases(phases, duration, flat)
-            points, units = _poses_at(geometry, arc, rate, accel)[:2]
-            out = np.concatenate([points, units], axis=1)  # (Q, 6)
-            return out[0] if np.ndim(query) == 0 else out.reshape(np.shape(query) + (6,))
-
         return Trajectory(
             t=times, positions=positions, directions=directions, velocities=velocities,
             accelerations=accelerations, angular_velocities=omegas, arc_length=s,
             spraying=spraying, duration=float(duration), path_length=geometry.length,
             max_speed=measured[0], max_acceleration=measured[1], max_jerk=measured[2],
             max_angular_velocity=measured[3], max_angular_acceleration=measured[4],
-            max_deviation=deviation, limits=limits, replans=replans, _evaluate=evaluate)
+            max_deviation=deviation, limits=limits, replans=replans,
+            _evaluate=_Evaluator(geometry, phases, duration))
     raise RetimeError('no trajectory within the limits: ' + '; '.join(failures))
 
 

@@ -61,6 +61,10 @@ def plan(planner, points):
     ('max_jerk', 0.0, 'max_jerk must be a positive'),
     ('control_period', True, 'control_period must be a positive'),
     ('home', (0.0, 1.0), 'home must be 3 finite'),
+    ('path_smoothing', -0.01, 'path_smoothing must be'),
+    ('path_smoothing', float('inf'), 'path_smoothing must be'),
+    ('retime_workers', -1, 'retime_workers must be an integer'),
+    ('retime_workers', 1.5, 'retime_workers must be an integer'),
 ])
 def test_settings_validation(field, value, message):
     """Every bad setting raises ValueError naming the field."""
@@ -156,9 +160,14 @@ def test_translation_equivariance(planner, points, plan):
 
 
 def test_scale_factor_maps_back_to_metres(tmp_path, points, plan):
-    """Same weights, scale 1.0 m and a cloud twice as big: paths twice as big."""
+    """
+    Same weights, scale 1.0 m and a cloud twice as big: paths twice as big.
+
+    The low-pass is in metres, so it is doubled too (it then scales with the geometry).
+    """
     doubled_ckpt = write_tiny_checkpoint(tmp_path, name='doubled', scale=1.0)
-    doubled = Planner.from_checkpoint(doubled_ckpt, settings=plan.settings).plan(points * 2)
+    settings = plan.settings.replace(path_smoothing=2 * plan.settings.path_smoothing)
+    doubled = Planner.from_checkpoint(doubled_ckpt, settings=settings).plan(points * 2)
     original, bigger = _by_query(plan), _by_query(doubled)
     assert set(original) & set(bigger)
     for query in set(original) & set(bigger):
@@ -243,3 +252,49 @@ def test_plan_command_bad_inputs(tmp_path, checkpoint, capsys):
                          '--out', str(tmp_path / 'x.json')])
         error = capsys.readouterr().err
         assert code == 1 and message in error and str(source) in error
+
+
+def test_parallel_retiming_equals_in_process(planner, points):
+    """Two worker processes give the same paths and trajectories as one, in the same order."""
+    settings = planner.settings.replace(max_paths=6)
+    one = planner.plan(points, settings.replace(retime_workers=1))
+    two = planner.plan(points, settings.replace(retime_workers=2))
+    assert one.num_paths == two.num_paths >= 2
+    np.testing.assert_array_equal(one.query_indices, two.query_indices)
+    for a, b in zip(one.trajectories, two.trajectories):
+        np.testing.assert_array_equal(a.t, b.t)
+        np.testing.assert_allclose(a.positions, b.positions, atol=1e-12)
+        # The exact evaluator survives the trip through the worker process.
+        np.testing.assert_allclose(b.at(b.t[len(b.t) // 2]), a.at(a.t[len(a.t) // 2]),
+                                   atol=1e-12)
+
+
+def test_a_killed_retime_worker_does_not_lose_the_plan(planner, points):
+    """A pool whose worker died: the plan is retimed in-process, the next one gets a new pool."""
+    import os
+    import signal
+
+    from foldpath_ros import parallel
+
+    settings = planner.settings.replace(max_paths=4, retime_workers=2)
+    reference = planner.plan(points, settings)
+    pool = parallel._POOLS[2]
+    for process in list(pool._processes.values()):
+        os.kill(process.pid, signal.SIGKILL)
+        process.join(timeout=10)
+    plan = planner.plan(points, settings)
+    assert plan.num_paths == reference.num_paths
+    assert 2 not in parallel._POOLS or parallel._POOLS[2] is not pool
+    again = planner.plan(points, settings)
+    assert again.num_paths == reference.num_paths and parallel._POOLS[2] is not pool
+
+
+def test_smoothing_setting_changes_the_paths(planner, points):
+    """path_smoothing 0 keeps the network poses; > 0 changes them but keeps T and the ends."""
+    settings = planner.settings.replace(max_paths=3)
+    raw = planner.plan(points, settings.replace(path_smoothing=0.0))
+    smooth = planner.plan(points, settings.replace(path_smoothing=0.05))
+    for a, b in zip(raw.paths, smooth.paths):
+        assert a.shape == b.shape
+        assert np.abs(a - b).max() > 1e-4
+        np.testing.assert_allclose(b[[0, -1], :3], a[[0, -1], :3], atol=0.05)

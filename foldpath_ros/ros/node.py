@@ -21,6 +21,7 @@ import time
 import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from foldpath_ros import parallel
 from foldpath_ros.planner import (NOZZLE_AXES, PlanInputError, Planner, PlannerSettings,
                                   shipped_model_path)
 from foldpath_ros.ros import messages
@@ -48,7 +49,7 @@ DEVICES_HELP = "'cpu', 'cuda', 'cuda:N' or 'auto'"
 _SETTINGS_PARAMETERS = (
     'confidence_threshold', 'max_paths', 'num_waypoints', 'input_points', 'nozzle_axis',
     'tcp_standoff', 'spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
-    'max_angular_acceleration', 'control_period')
+    'max_angular_acceleration', 'control_period', 'path_smoothing', 'retime_workers')
 
 
 class StartupError(RuntimeError):
@@ -216,6 +217,12 @@ class PlannerNode(Node):
                                             'Spray direction acceleration limit (rad/s^2)'))
         self.declare_parameter('control_period', defaults.control_period, _float_range(
             0.001, 1.0, 'Sample period of the published trajectories (s)'))
+        self.declare_parameter('path_smoothing', defaults.path_smoothing, _float_range(
+            0.0, 1.0, 'Gaussian low-pass of each network path along its arc length before '
+            'retiming (m, standard deviation; 0: raw poses)'))
+        self.declare_parameter('retime_workers', 0, _int_range(
+            0, 64, 'Processes retiming the paths of a plan in parallel (0: one per CPU core, '
+            'at most 4; 1: in the planning thread)'))
         self.declare_parameter('replan_timeout', 60.0, _float_range(
             0.1, 3600.0, 'Longest time a replan call waits for its plan (s)'))
         reliability = self.get_parameter('cloud_reliability').value
@@ -499,6 +506,7 @@ def _run(args):
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         rclpy.try_shutdown()
+        parallel.shutdown()
     return 0
 
 

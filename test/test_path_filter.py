@@ -1,0 +1,138 @@
+"""
+The arc-length low-pass applied to network paths before retiming (foldpath_ros.path_filter).
+
+Checked on constructed paths with known answers: a straight line is left alone, a clean
+raster loses at most the predicted ``sigma**2 / (2 r)`` at its U-turns, millimetre zigzag (the
+shipped model's failure mode) is removed and the real retimer then drives the path faster.
+"""
+import math
+
+from foldpath_ros.path_filter import smooth_path
+from foldpath_ros.retime import retime_path, RetimeLimits
+import numpy as np
+import pytest
+
+
+def _with_directions(positions, direction=(0.0, 0.0, -1.0)):
+    directions = np.tile(np.asarray(direction, dtype=np.float64), (len(positions), 1))
+    return np.concatenate([positions, directions], axis=1)  # (T, 6)
+
+
+def _raster(passes=3, width=0.6, spacing=0.1, poses=384):
+    """Return a boustrophedon (T, 6) with semicircular U-turns of radius spacing / 2."""
+    radius = spacing / 2.0
+    pieces = []
+    for k in range(passes):
+        y = k * spacing
+        xs = np.linspace(0.0, width, 200)
+        line = np.stack([xs if k % 2 == 0 else xs[::-1], np.full(200, y), np.zeros(200)], 1)
+        pieces.append(line)
+        if k < passes - 1:
+            angles = np.linspace(-math.pi / 2, math.pi / 2, 60)[1:-1]
+            side = 1.0 if k % 2 == 0 else -1.0
+            centre_x = width if k % 2 == 0 else 0.0
+            arc = np.stack([centre_x + side * radius * np.cos(angles),
+                            y + radius + radius * np.sin(angles), np.zeros(len(angles))], 1)
+            pieces.append(arc)
+    dense = np.concatenate(pieces)
+    arc_length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0),
+                                                                 axis=1))])
+    grid = np.linspace(0.0, arc_length[-1], poses)
+    positions = np.stack([np.interp(grid, arc_length, dense[:, k]) for k in range(3)], 1)
+    return _with_directions(positions), radius
+
+
+def _distance_to_polyline(points, vertices):
+    """Return each point's distance (m) to the polyline through ``vertices``."""
+    a, b = vertices[:-1], vertices[1:]  # (S, 3)
+    ab = b - a
+    t = np.clip(np.einsum('psk,sk->ps', points[:, None] - a[None], ab)
+                / np.einsum('sk,sk->s', ab, ab), 0.0, 1.0)  # (P, S)
+    closest = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None] - closest, axis=2).min(axis=1)  # (P,)
+
+
+def test_zero_sigma_is_the_identity():
+    """A sigma of 0 returns the poses unchanged (a float64 copy)."""
+    path, _ = _raster()
+    out = smooth_path(path.astype(np.float32), 0.0)
+    assert out.dtype == np.float64 and out is not path
+    np.testing.assert_allclose(out, path, atol=1e-6)
+
+
+def test_straight_line_is_unchanged():
+    """Point reflection at the ends keeps a straight line exactly, ends included."""
+    positions = np.stack([np.linspace(0.0, 1.0, 100) ** 1.5, np.zeros(100), np.zeros(100)], 1)
+    path = _with_directions(positions)
+    out = smooth_path(path, 0.05)
+    assert out.shape == path.shape
+    np.testing.assert_allclose(out[[0, -1], :3], path[[0, -1], :3], atol=1e-12)
+    np.testing.assert_allclose(out[:, 1:], path[:, 1:], atol=1e-12)
+    # Resampled uniformly in arc length.
+    np.testing.assert_allclose(np.diff(out[:, 0]), 1.0 / 99, rtol=1e-9)
+
+
+def test_clean_raster_moves_by_the_predicted_corner_cut():
+    """A 5 cm U-turn is cut by about sigma^2 / 2r; the straight passes stay on the path."""
+    path, radius = _raster()
+    sigma = 0.01
+    out = smooth_path(path, sigma)
+    assert out.shape == path.shape
+    np.testing.assert_allclose(np.linalg.norm(out[:, 3:], axis=1), 1.0, atol=1e-12)
+    deviation = _distance_to_polyline(out[:, :3], path[:, :3])
+    predicted = sigma ** 2 / (2.0 * radius)  # 1 mm
+    assert deviation.max() < 2.0 * predicted
+    assert deviation.max() > 0.3 * predicted  # it does filter
+    np.testing.assert_allclose(out[[0, -1], :3], path[[0, -1], :3], atol=1e-9)
+
+
+def test_zigzag_is_removed_and_the_path_retimes_faster():
+    """Millimetre zigzag on a line: gone after filtering, and ruckig then drives it faster."""
+    rng = np.random.default_rng(0)
+    count = 384
+    positions = np.stack([np.linspace(0.0, 1.2, count), np.zeros(count), np.zeros(count)], 1)
+    noisy = positions.copy()
+    noisy[:, 1] += rng.normal(scale=1.5e-3, size=count)  # lateral zigzag, 3 mm steps
+    path = _with_directions(noisy)
+    out = smooth_path(path, 0.02)
+    # Averaging ~2 sqrt(pi) sigma / 3.1 mm = 23 poses: RMS down by about sqrt(23) = 4.8.
+    rms = np.sqrt(np.mean(out[:, 1] ** 2))
+    assert rms < 0.3 * np.sqrt(np.mean(noisy[:, 1] ** 2))
+    limits = RetimeLimits(control_period=0.01)
+    raw, smoothed = retime_path(path, limits), retime_path(out, limits)
+    assert smoothed.duration < 0.75 * raw.duration
+    assert smoothed.spraying.mean() > raw.spraying.mean() + 0.2
+
+
+def test_opposite_directions_do_not_collapse():
+    """Where filtering averages a direction to ~zero, the raw direction is kept: still unit."""
+    positions = np.stack([np.linspace(0.0, 1.0, 50), np.zeros(50), np.zeros(50)], 1)
+    path = _with_directions(positions)
+    path[25:, 3:] = [0.0, 0.0, 1.0]  # a 180 degree flip half way
+    out = smooth_path(path, 0.05)
+    np.testing.assert_allclose(np.linalg.norm(out[:, 3:], axis=1), 1.0, atol=1e-9)
+    assert np.isfinite(out).all()
+
+
+@pytest.mark.parametrize('sigma', [-0.01, float('nan'), float('inf'), True, '0.01', None])
+def test_bad_sigma_is_refused(sigma):
+    """A negative, non-finite or non-numeric sigma raises ValueError."""
+    path, _ = _raster(passes=1)
+    with pytest.raises(ValueError, match='path smoothing'):
+        smooth_path(path, sigma)
+
+
+@pytest.mark.parametrize('path', [np.zeros((1, 6)), np.zeros((10, 3)), np.zeros(6),
+                                  np.full((4, 6), np.nan)])
+def test_bad_paths_are_refused(path):
+    """Paths that are not (T >= 2, 6) and finite raise ValueError."""
+    with pytest.raises(ValueError, match='path'):
+        smooth_path(path, 0.01)
+
+
+def test_repeated_poses_are_tolerated():
+    """Consecutive identical poses (zero-length steps) do not break the arc length."""
+    path, _ = _raster(passes=1, poses=50)
+    path = np.repeat(path, 2, axis=0)  # every pose twice
+    out = smooth_path(path, 0.01)
+    assert out.shape == path.shape and np.isfinite(out).all()
