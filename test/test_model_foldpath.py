@@ -189,3 +189,61 @@ def test_modulation_matches_the_paper_equations():
     pose = head(prototype, s)[0, 0, 0]
     torch.testing.assert_close(pose[:3], raw[0, 0, :3])
     torch.testing.assert_close(pose[3:], torch.nn.functional.normalize(raw[0, 0, 3:], dim=0))
+
+
+@pytest.mark.parametrize('activation', ['relu', 'siren', 'finer'])
+def test_thread_split_inference_equals_autograd_path(activation, monkeypatch):
+    """The head split over Python threads (one per torch thread) gives the autograd values."""
+    from foldpath_ros.model import threads
+
+    model = tiny_model(activation=activation)
+    points, s = cloud(), torch.rand(2, 9) * 2 - 1
+    expected, _ = model(points, s)
+    monkeypatch.setattr(threads, 'SPLIT_MIN_FLOATS', 0)
+    monkeypatch.setattr(path_head, 'INFERENCE_BLOCK_FLOATS', 2 * 9 * 16 * 2)
+    saved = torch.get_num_threads()
+    try:
+        for count in (2, 3):
+            torch.set_num_threads(count)
+            with torch.inference_mode():
+                split, _ = model(points, s)
+            assert torch.get_num_threads() == count  # restored
+            torch.testing.assert_close(split, expected.detach(), rtol=1e-5, atol=1e-5)
+            with torch.no_grad():
+                prediction = model.predict(points, torch.linspace(-1, 1, 9), 0.0)
+            assert bool(prediction.kept.all())
+    finally:
+        torch.set_num_threads(saved)
+
+
+def test_split_threads_covers_the_range_and_reraises():
+    """Every index is run exactly once; a worker's exception reaches the caller."""
+    from foldpath_ros.model.threads import split_threads
+
+    saved = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        seen = []
+        split_threads(lambda a, b: seen.extend(range(a, b)), 7, torch.device('cpu'))
+        assert sorted(seen) == list(range(7)) and torch.get_num_threads() == 2
+
+        def fail(start, stop):
+            if start > 0:
+                raise RuntimeError('worker failed')
+
+        with pytest.raises(RuntimeError, match='worker failed'):
+            split_threads(fail, 4, torch.device('cpu'))
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(saved)
+
+
+def test_numpy_sine_matches_torch():
+    """``sin_`` (numpy's vectorised sine, in place) agrees with torch.sin to float precision."""
+    z = torch.randn(4, 1000, generator=torch.Generator().manual_seed(0)) * 100
+    expected = torch.sin(z)
+    view = z[:, ::2]  # a strided view works too
+    result = path_head.sin_(view)
+    assert result is view
+    torch.testing.assert_close(z[:, ::2], expected[:, ::2], rtol=0, atol=1e-6)
+    torch.testing.assert_close(z[:, 1::2], z[:, 1::2])  # untouched

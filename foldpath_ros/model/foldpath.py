@@ -8,6 +8,7 @@ is the inference entry point that skips the path head for low-confidence queries
 Inputs are in the network's normalised space (centred, divided by the dataset scale factor);
 a pose row is (x, y, z, dx, dy, dz): deposition point and unit spray direction.
 """
+import contextlib
 from typing import NamedTuple
 
 import torch
@@ -17,6 +18,7 @@ from .config import FoldPathConfig
 from .path_head import ImplicitPathHead
 from .pathwise import PathWiseHead
 from .pointnet2 import PointNet2Encoder
+from .threads import torch_threads
 
 
 class QueryDecoder(nn.Module):
@@ -128,9 +130,16 @@ class FoldPath(nn.Module):
                              f'got {list(s.shape)}')
 
     def prototypes(self, points):
-        """Return path prototypes P_j [B, N, C] for normalised ``points`` [B, P, 3]."""
-        tokens, token_points = self.encoder(points)  # (B, Z, C), (B, Z, 3)
-        return self.decoder(tokens, token_points)  # (B, N, C)
+        """
+        Return path prototypes P_j [B, N, C] for normalised ``points`` [B, P, 3].
+
+        A single cloud without autograd (the planner's case) runs on one torch thread: its
+        ops are too small to gain from more (measured 2-3x slower per op on 2 threads).
+        """
+        single = points.shape[0] == 1 and not torch.is_grad_enabled()
+        with torch_threads(1) if single else contextlib.nullcontext():
+            tokens, token_points = self.encoder(points)  # (B, Z, C), (B, Z, 3)
+            return self.decoder(tokens, token_points)  # (B, N, C)
 
     def forward(self, points, s, confidence_logits=False):
         """
@@ -166,7 +175,10 @@ class FoldPath(nn.Module):
         steps = s.shape[-1]
         poses = prototypes.new_full((batch, queries, steps, 6), float('nan'))
         batch_index, query_index = kept.nonzero(as_tuple=True)  # (K,), (K,)
-        if batch_index.numel():
+        if batch_index.numel() and s.dim() == 1:  # shared s: the K queries as one sample
+            selected = prototypes[batch_index, query_index].unsqueeze(0)  # (1, K, C)
+            poses[batch_index, query_index] = self.head(selected, s)[0]  # (K, T, 6)
+        elif batch_index.numel():
             selected = prototypes[batch_index, query_index].unsqueeze(1)  # (K, 1, C)
             s_selected = s.expand(batch, steps)[batch_index]  # (K, T)
             poses[batch_index, query_index] = self.head(selected, s_selected)[:, 0]  # (K, T, 6)

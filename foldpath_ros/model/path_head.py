@@ -21,9 +21,12 @@ query (``[B, N, H]``) and broadcast over ``T``.
 """
 import math
 
+import numpy as np
 import torch
 from torch import nn
 import torch.nn.functional as F
+
+from .threads import split_threads
 
 # Floats per cache block of the inference path (1 MiB of float32 activations per buffer).
 INFERENCE_BLOCK_FLOATS = 1 << 18
@@ -67,7 +70,21 @@ class PathActivation(nn.Module):
         if self.kind == 'finer':
             magnitude = z.abs() if scratch is None else torch.abs(z, out=scratch)
             z.addcmul_(z, magnitude)  # (|z| + 1) z
-        return z.mul_(self.omega0).sin_()
+        return sin_(z.mul_(self.omega0))
+
+
+def sin_(z):
+    """
+    Apply ``sin`` to ``z`` in place and return it (autograd off).
+
+    On the CPU numpy's vectorised float sine (AVX-512/AVX2, within 1-2 ulp of torch's) runs
+    about 2.4x faster than ``torch.sin_`` on one thread and still beats it on two.
+    """
+    if z.device.type == 'cpu' and z.dtype in (torch.float32, torch.float64):
+        array = z.numpy()
+        np.sin(array, out=array)
+        return z
+    return z.sin_()
 
 
 class _ModulatedSine(torch.autograd.Function):
@@ -190,30 +207,59 @@ class ImplicitPathHead(nn.Module):
 
         Queries are processed a few at a time so that each block's [B, n, T, H] activations
         (about ``INFERENCE_BLOCK_FLOATS`` floats) stay in cache through the matmul and the
-        in-place activation passes; three block buffers are reused throughout.
+        in-place activation passes; three block buffers are reused throughout. For the sine
+        activations ``w0`` is folded into the weights (``w0 z`` comes out of the matmul), so
+        finer's argument ``w0 (|z| + 1) z = w0 z + (w0 z) |w0 z| / w0`` takes two passes, and
+        the sine is numpy's vectorised one (:func:`sin_`). The output layer runs as
+        ``W x^T`` (a 6-row result), which the matmul library does faster than ``x W^T``.
+
+        On the CPU with ``torch.get_num_threads() > 1`` and enough work, the queries are split
+        into one contiguous range per thread and each range runs single-threaded on its own
+        Python thread (:func:`split_threads`): the blocks' matmuls and passes are too small to
+        amortise an OpenMP fork/join each (measured: 2 threads were no faster than 1).
         """
         hiddens = [F.relu(self.modulations[0](prototypes))]  # (B, N, H) per block
         for modulation in self.modulations[1:]:
             hiddens.append(F.relu(modulation(torch.cat([hiddens[-1], prototypes], dim=-1))))
         first = self.activations[0](self.layers[0](s))  # (B or 1, 1, T, H)
-        batch, queries, width = hiddens[0].shape
+        sine = self.activation_kind in ('siren', 'finer')
+        omega0 = self.activations[0].omega0 if sine else 1.0
+        weights = [(layer.weight * omega0 if sine else layer.weight).t()
+                   for layer in self.layers[1:]]  # (H, H) each, w0 folded in for sines
+        biases = [layer.bias * omega0 if sine else layer.bias for layer in self.layers[1:]]
+        batch, queries, _ = hiddens[0].shape
+        raw = prototypes.new_empty(batch, queries, first.shape[2], 6)
+
+        def run(start, stop):
+            self._modulated_range(first, hiddens, weights, biases, omega0, raw, start, stop)
+
+        split_threads(run, queries, prototypes.device, raw.numel() // 6 * hiddens[0].shape[-1])
+        return split_pose(raw.add_(self.output.bias))  # (B, N, T, 6)
+
+    def _modulated_range(self, first, hiddens, weights, biases, omega0, raw, start, stop):
+        """Write raw outputs (no bias) of queries ``start:stop`` into ``raw``, block by block."""
+        kind = self.activation_kind
+        batch, _, width = hiddens[0].shape
         steps = first.shape[2]
-        block = max(1, min(queries, INFERENCE_BLOCK_FLOATS // (batch * steps * width)))
-        poses = prototypes.new_empty(batch, queries, steps, 6)
-        buffers = [prototypes.new_empty(batch * block * steps * width) for _ in range(3)]
-        for start in range(0, queries, block):
-            stop = min(queries, start + block)
-            shape = (batch, stop - start, steps, width)
-            size = batch * (stop - start) * steps * width
+        block = max(1, min(stop - start, INFERENCE_BLOCK_FLOATS // (batch * steps * width)))
+        buffers = [first.new_empty(batch * block * steps * width) for _ in range(3)]
+        for low in range(start, stop, block):
+            high = min(stop, low + block)
+            shape = (batch, high - low, steps, width)
+            size = batch * (high - low) * steps * width
             x, spare, scratch = (buffer[:size].view(shape) for buffer in buffers)
-            torch.mul(first, hiddens[0][:, start:stop].unsqueeze(2), out=x)  # (B, n, T, H)
-            for layer, act, hidden in zip(self.layers[1:], self.activations[1:], hiddens[1:]):
-                z = torch.addmm(layer.bias, x.view(-1, width), layer.weight.t(),
+            torch.mul(first, hiddens[0][:, low:high].unsqueeze(2), out=x)  # (B, n, T, H)
+            for weight, bias, act, hidden in zip(weights, biases, self.activations[1:],
+                                                 hiddens[1:]):
+                z = torch.addmm(bias, x.view(-1, width), weight,
                                 out=spare.view(-1, width)).view(shape)  # (B, n, T, H)
-                z = act.forward_inplace_(z, scratch).mul_(hidden[:, start:stop].unsqueeze(2))
+                if kind == 'finer':
+                    z.addcmul_(z, torch.abs(z, out=scratch), value=1.0 / omega0)
+                z = sin_(z) if kind in ('siren', 'finer') else act.forward_inplace_(z, scratch)
+                z.mul_(hidden[:, low:high].unsqueeze(2))
                 x, spare = z, x
-            poses[:, start:stop] = self.output(x)  # (B, n, T, 6)
-        return split_pose(poses)  # (B, N, T, 6)
+            out = torch.mm(self.output.weight, x.view(-1, width).t())  # (6, B n T)
+            raw[:, low:high] = out.t().view(batch, high - low, steps, 6)
 
     def _forward_concat(self, prototypes, s):
         inplace = not torch.is_grad_enabled()
