@@ -157,3 +157,48 @@ def test_encoder_tokens_sit_on_input_points():
     for b in range(2):
         difference = (token_points[b, :, None] - points[b, None]).abs().sum(-1)  # (Z, P)
         assert float(difference.min(dim=1).values.max()) == 0.0
+
+
+def test_relu_max_pool_values_and_gradient():
+    """Fused ReLU + max over K: ReLU-then-max values; gradient to the maxima, ties split."""
+    relu_max_pool = pointnet2.relu_max_pool
+    y = torch.randn(2, 5, 6, 7, generator=torch.Generator().manual_seed(0))
+    y[:, :, 3:] = y[:, :, :1]  # ball-query padding: copies of the first neighbour
+    y[0, 0, :, 0] = -1.0  # a column without a positive entry
+    grad = torch.randn(2, 5, 7, generator=torch.Generator().manual_seed(1))
+    fused_input = y.clone().requires_grad_()
+    fused = relu_max_pool(fused_input)
+    fused.backward(grad)
+    plain_input = y.clone().requires_grad_()
+    plain = torch.relu(plain_input).amax(dim=2)
+    plain.backward(grad)
+    assert torch.equal(fused, torch.relu(y).max(dim=2).values)
+    with torch.no_grad():
+        assert torch.equal(relu_max_pool(y), fused)
+    torch.testing.assert_close(fused_input.grad, plain_input.grad)
+    # The winner copies share the gradient; summed over K it is max's.
+    reference_input = y.clone().requires_grad_()
+    torch.relu(reference_input).max(dim=2).values.backward(grad)
+    torch.testing.assert_close(fused_input.grad.sum(2), reference_input.grad.sum(2))
+    assert bool((fused_input.grad[0, 0, :, 0] == 0).all())
+
+
+def test_set_abstraction_gradient_equals_relu_then_max(monkeypatch):
+    """A level's parameter gradients with the fused pool equal ReLU then max(dim=2)'s."""
+    torch.manual_seed(0)
+    # float64, so that only a real difference (not rounding) shows; small ball: padding
+    level = pointnet2.SetAbstraction(16, 0.3, 8, 0, [8, 16], 'layer').double()
+    points = torch.rand(2, 64, 3, generator=torch.Generator().manual_seed(2)).double()
+    weight = torch.randn(2, 16, 16, generator=torch.Generator().manual_seed(3)).double()
+
+    def grads():
+        level.zero_grad()
+        (level(points, None)[1] * weight).sum().backward()
+        return {n: p.grad.clone() for n, p in level.named_parameters()}
+
+    fused = grads()
+    monkeypatch.setattr(pointnet2, 'relu_max_pool',
+                        lambda y: torch.relu(y).max(dim=2).values)
+    plain = grads()
+    for name, grad in plain.items():
+        torch.testing.assert_close(fused[name], grad, rtol=1e-10, atol=1e-12)

@@ -157,6 +157,40 @@ def three_nn_interpolate(target_points, source_points, source_features):
     return (neighbours * weights.unsqueeze(-1)).sum(2)  # (B, S, C)
 
 
+class _ReluMaxPool(torch.autograd.Function):
+    """
+    ``max_k ReLU(y[:, :, k])`` for ``y`` [B, S, K, C], computed as ``ReLU(amax_k y)``.
+
+    Same values as ReLU then ``max(dim=2)`` (ReLU is monotone), without writing the ReLU
+    output or finding argmax indices (``max(dim=2)`` with indices is ~20x slower than
+    ``amax`` on a middle dimension). The gradient goes to the maximal entries, split evenly
+    among exact ties, as ``amax``'s does; ``max(dim=2)`` gives it all to one of them. The
+    ties that occur are ball-query padding (copies of the first neighbour: the same row
+    through the same layers, so the split parts add up to the same parameter gradient) and
+    all-non-positive columns (zero gradient either way, through the ReLU).
+    """
+
+    @staticmethod
+    def forward(ctx, y):
+        peak = y.amax(dim=2)  # (B, S, C)
+        ctx.save_for_backward(y, peak)
+        return peak.clamp_min(0.0)
+
+    @staticmethod
+    def backward(ctx, grad):
+        y, peak = ctx.saved_tensors
+        winners = torch.eq(y, peak.unsqueeze(2), out=torch.empty_like(y))  # 1.0 at the max
+        share = (grad / winners.sum(dim=2)).masked_fill_(peak <= 0.0, 0.0)  # (B, S, C)
+        return winners.mul_(share.unsqueeze(2))  # (B, S, K, C)
+
+
+def relu_max_pool(y):
+    """Return ``ReLU(y).max(dim=2)`` values [B, S, C] for ``y`` [B, S, K, C], any grad mode."""
+    if torch.is_grad_enabled() and y.requires_grad:
+        return _ReluMaxPool.apply(y)
+    return y.amax(dim=2).clamp_min_(0.0)
+
+
 def _mlp(in_channels, channels, norm):
     layers = []
     for width in channels:
@@ -205,10 +239,12 @@ class SetAbstraction(nn.Module):
             per_point = per_point + self.feature_proj(features)  # (B, N, C1)
         per_centroid = self.offset_proj.bias - centroids @ weight.t()  # (B, S, C1)
         hidden = gather_points(per_point, neighbour_index) + per_centroid.unsqueeze(2)
-        hidden = self.mlp(self.first_tail(hidden))  # (B, S, K, Cout)
-        # max().values has the cheaper backward (a scatter); amax the cheaper forward
-        pooled = hidden.max(dim=2).values if torch.is_grad_enabled() else hidden.amax(dim=2)
-        return centroids, pooled  # (B, S, 3), (B, S, Cout)
+        *layers, last = [*self.first_tail, *self.mlp]
+        for layer in layers:
+            hidden = layer(hidden)  # (B, S, K, C)
+        if isinstance(last, nn.ReLU):  # max over K of ReLU(hidden), one fused step
+            return centroids, relu_max_pool(hidden)  # (B, S, 3), (B, S, Cout)
+        return centroids, last(hidden).amax(dim=2)  # (B, S, 3), (B, S, Cout)
 
 
 class FeaturePropagation(nn.Module):
