@@ -7,14 +7,18 @@ collation, GT resampling, Hungarian matching, forward, backward, gradient clippi
 
 * ``ours``: :class:`foldpath_ros.train.loop.Trainer` as ``foldpath train`` runs it: batched
   matching cost, path head with gradient for matched queries only (``match_waypoints``), the
-  model's QuickFPS + KD-tree ball query.
+  model's QuickFPS + KD-tree ball query, fused ReLU + max-pool in the set abstraction, and on
+  one process the batch split into one single-threaded share per torch thread.
 * ``baseline``: the straightforward pure-PyTorch version of the same step: the path head for
   every query at every ``s`` (``match_waypoints: null``), a matching cost filled pair by pair in
-  Python, farthest point sampling as a torch loop and the textbook ball query that sorts the
-  full ``[B, S, N]`` distance tensor.
+  Python, farthest point sampling as a torch loop, the textbook ball query that sorts the
+  full ``[B, S, N]`` distance tensor, ReLU then ``max(dim=2)``, and the whole batch in one pass
+  on torch's threads.
 
 The issue's reference for a plain pure-PyTorch version is 16 samples/s (2048 points, C=128,
-H=256, N=24, T=32, batch 16, 2 cores); target: ours >= 2x that. Run on an otherwise idle
+H=256, N=24, T=32, batch 16, 2 cores); target: ours >= 2x that. The defaults are that workload
+(``configs/small.yaml`` with N overridden to the issue's 24; ``--queries 32`` runs the
+preset's own N). Run on an otherwise idle
 machine: ``python bench/bench_train.py`` (``--help`` for options). Prints both throughputs
 and their ratio, each the best of ``--repeats`` timed windows, alternating the two sides.
 """
@@ -26,7 +30,7 @@ import tempfile
 import time
 
 from foldpath_ros.data.streaming import procedural_scale_factor, StreamingParts
-from foldpath_ros.model import pointnet2
+from foldpath_ros.model import path_head, pointnet2, threads
 from foldpath_ros.model.config import load_config_file
 from foldpath_ros.train import loop
 from foldpath_ros.train.matcher import Match
@@ -64,17 +68,31 @@ def loop_matcher(pred_positions, target_positions, target_mask):
     return Match(query_index=query_index, target_index=target_index)
 
 
+def relu_then_max(y):
+    """Return ``ReLU(y).max(dim=2)`` values the straightforward way (two autograd nodes)."""
+    return torch.relu(y).max(dim=2).values
+
+
+def one_pass(run, items, device, floats=None):
+    """Run the whole batch in one pass on torch's own threads (no per-thread shares)."""
+    run(0, items)
+
+
 @contextlib.contextmanager
 def straightforward():
-    """Swap in the baseline's FPS, ball query and matcher for the duration of the block."""
-    saved = (pointnet2.farthest_point_sample, pointnet2.ball_query, loop.hungarian_match)
+    """Swap in the baseline's FPS, ball query, pooling, matcher, threading for the block."""
+    saved = (pointnet2.farthest_point_sample, pointnet2.ball_query, pointnet2.relu_max_pool,
+             loop.hungarian_match, threads.split_threads, path_head.split_threads)
     pointnet2.farthest_point_sample = pointnet2.farthest_point_sample_torch
     pointnet2.ball_query = textbook_ball_query
+    pointnet2.relu_max_pool = relu_then_max
     loop.hungarian_match = loop_matcher
+    threads.split_threads = path_head.split_threads = one_pass
     try:
         yield
     finally:
-        pointnet2.farthest_point_sample, pointnet2.ball_query, loop.hungarian_match = saved
+        (pointnet2.farthest_point_sample, pointnet2.ball_query, pointnet2.relu_max_pool,
+         loop.hungarian_match, threads.split_threads, path_head.split_threads) = saved
 
 
 def make_trainer(model_config, train_config, items, out_dir):
@@ -100,8 +118,8 @@ def main(argv=None):
     parser.add_argument('--threads', type=int, default=2)
     parser.add_argument('--batch', type=int, default=16)
     parser.add_argument('--waypoints', type=int, default=32, help='T of every step')
-    parser.add_argument('--queries', type=int, default=None,
-                        help='override N (the reference used 24; small.yaml has its own)')
+    parser.add_argument('--queries', type=int, default=24,
+                        help="N (the issue's workload: 24; 0 keeps the config's, 32 in small)")
     parser.add_argument('--steps', type=int, default=4, help='steps per timed window')
     parser.add_argument('--repeats', type=int, default=3)
     args = parser.parse_args(argv)

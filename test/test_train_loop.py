@@ -251,3 +251,30 @@ def test_non_finite_gradient_step_is_skipped(tmp_path):
     record = run.train_step(procedural_items(2))
     assert record['grad_norm'] > 0 and record['skipped_steps'] == 1
     assert not torch.equal(next(run.model.parameters()), before[next(iter(before))])
+
+
+def test_thread_split_step_gives_the_one_thread_gradient(tmp_path):
+    """On 2 torch threads the batch runs as 2 single-threaded shares: same grads and terms."""
+    items = procedural_items(4)
+    s = torch.sort(torch.rand(12, generator=torch.Generator().manual_seed(0)) * 2 - 1).values
+    results = []
+    threads = torch.get_num_threads()
+    try:
+        for count in (1, 2):
+            torch.set_num_threads(count)
+            torch.manual_seed(0)
+            run = trainer(tmp_path / f'run{count}', items, batch_size=4,
+                          augment=NO_AUGMENT, match_waypoints=6)
+            run.optimizer.zero_grad(set_to_none=True)
+            record = run._forward_backward(items, s, normalizer=3.0)
+            assert torch.get_num_threads() == count  # restored after the split
+            results.append((record, {n: p.grad.clone()
+                                     for n, p in run.model.named_parameters()}))
+    finally:
+        torch.set_num_threads(threads)
+    (one_record, one_grads), (split_record, split_grads) = results
+    assert sorted(one_record) == sorted(split_record)
+    for key, value in one_record.items():
+        assert split_record[key] == pytest.approx(value, rel=1e-5, abs=1e-7), key
+    for name, grad in one_grads.items():
+        torch.testing.assert_close(split_grads[name], grad, rtol=1e-4, atol=1e-6)

@@ -643,6 +643,37 @@ class Trainer:
         terms = self.criterion(poses, logits, targets, match, normalizer, logits=True)
         return terms, poses, logits.detach().sigmoid(), targets, match
 
+    def _forward_backward(self, items, s, normalizer):
+        """
+        Accumulate the gradient of the batch loss on ``items``; return its terms as floats.
+
+        The loss is a sum over samples divided by ``normalizer`` (matching is per sample), so
+        on one process it is computed over contiguous shares of the batch, one per torch
+        thread, each on its own Python thread running single-threaded (:func:`split_threads`):
+        the shares' gradients add up in the parameters' ``.grad`` (two shares: ``a + b``,
+        the same bits in either order) and their terms add up to the batch's. On 2 CPU cores
+        this beats one 2-thread pass, whose many mid-sized ops pay an OpenMP fork/join each.
+        """
+        from foldpath_ros.model.threads import split_threads
+
+        device = self.dist.device
+        shares = {}
+
+        def run(start, stop):
+            batch = collate(items[start:stop])
+            targets = build_targets(batch['paths'], s)
+            targets.paths = targets.paths.to(device)  # (b, G, T, 6)
+            terms, _ = self.net(batch['points'].to(device), s.to(device), targets, normalizer)
+            terms.total.backward()
+            shares[start] = terms.as_floats()
+
+        if self.dist.world == 1:
+            split_threads(run, len(items), torch.device(device))
+        else:
+            run(0, len(items))
+        return {key: sum(share[key] for _, share in sorted(shares.items()))
+                for key in shares[0]}
+
     def train_step(self, items):
         """Run one optimizer step on this rank's ``items``; return the logged terms dict."""
         step = self.step + 1
@@ -661,13 +692,8 @@ class Trainer:
         # dividing by it / world makes DDP's averaged gradient the global-batch gradient.
         (global_count,) = _all_reduce([local_count], _sum_op(), self.dist)
         normalizer = max(global_count, 1.0) / self.dist.world
-        batch = collate(items)
-        targets = build_targets(batch['paths'], s)
-        targets.paths = targets.paths.to(self.dist.device)  # (B, G, T, 6)
-        terms, _ = self.net(batch['points'].to(self.dist.device), s.to(self.dist.device),
-                            targets, normalizer)
         self.optimizer.zero_grad(set_to_none=True)
-        terms.total.backward()
+        record = self._forward_backward(items, s, normalizer)
         max_norm = self.config.grad_clip if self.config.grad_clip > 0 else math.inf
         grad_norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(), max_norm,
                                                          foreach=True))
@@ -684,7 +710,6 @@ class Trainer:
             self.scheduler.step()
         self.step = step
         self.samples_seen += self.config.batch_size
-        record = terms.as_floats()
         if self.dist.world > 1:
             keys = sorted(record)
             summed = _all_reduce([record[k] for k in keys], _sum_op(), self.dist)
