@@ -3,7 +3,8 @@ Benchmark the planner node end to end over DDS, against the planner core timed i
 
 The node runs in a child process (``python -m foldpath_ros.ros.node``); this process publishes
 a procedural part's cloud and records when every output of its plan arrived (all
-``paths/path_NN`` and ``trajectories/path_NN`` slots, ``confidences``, ``markers``).
+``paths/path_NN``, ``trajectories/path_NN`` and ``spray/path_NN`` slots, ``confidences``,
+``markers``).
 
 1. **Latency**: ``--clouds`` clouds, one at a time: cloud published -> last output received,
    p50 / p95, with the node's stage breakdown (median of each plan's ``/diagnostics``
@@ -98,7 +99,7 @@ class Recorder:
         from sensor_msgs.msg import PointCloud2
         from std_msgs.msg import Float32MultiArray
         from std_srvs.srv import Trigger
-        from trajectory_msgs.msg import MultiDOFJointTrajectory
+        from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
         from visualization_msgs.msg import MarkerArray
 
         self.context = Context()
@@ -114,7 +115,8 @@ class Recorder:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         for slot in range(slots):
             for kind, prefix in ((PathMessage, 'paths'),
-                                 (MultiDOFJointTrajectory, 'trajectories')):
+                                 (MultiDOFJointTrajectory, 'trajectories'),
+                                 (JointTrajectory, 'spray')):
                 topic = f'{namespace}/{prefix}/path_{slot:02d}'
                 # raw=True: the serialised bytes, as a C++ consumer sees them; deserialising
                 # 10^4 poses into Python objects would be this process's cost, not the node's.
@@ -189,7 +191,7 @@ class Recorder:
         if count is None:
             return None
         topics = [t for t in arrivals if t != 'markers']
-        if len(topics) < 2 * count:
+        if len(topics) < 3 * count:
             return None
         confidence_times = [t for t, n in self.confidences if n == count and t >= since]
         if not confidence_times:

@@ -113,19 +113,22 @@ def load_part_points(path, units='m', surface_points=20000, seed=0):
 
 
 def format_table(rows):
-    """Return a text table of ``rows`` (path, confidence, length m, duration s) dicts."""
-    lines = [f'{"path":>4}  {"confidence":>10}  {"length m":>9}  {"duration s":>10}']
+    """Return a text table of ``rows`` (path, confidence, length m, duration s, gun on s)."""
+    lines = [f'{"path":>4}  {"confidence":>10}  {"length m":>9}  {"duration s":>10}  '
+             f'{"gun on s":>8}']
     for row in rows:
         lines.append(f'{row["path"]:>4}  {row["confidence"]:>10.3f}  {row["length"]:>9.3f}  '
-                     f'{row["duration"]:>10.2f}')
+                     f'{row["duration"]:>10.2f}  {row["firing"]:>8.2f}')
     return '\n'.join(lines)
 
 
 def plan_table(plan):
     """Return the table rows of a :class:`~foldpath_ros.planner.Plan`."""
     lengths, durations = plan.path_lengths(), plan.durations()
+    firing = [float(t.spraying[:-1].sum() * t.limits.control_period) for t in plan.trajectories]
     return [{'path': k, 'confidence': float(plan.confidences[k]), 'length': float(lengths[k]),
-             'duration': float(durations[k])} for k in range(plan.num_paths)]
+             'duration': float(durations[k]), 'firing': firing[k]}
+            for k in range(plan.num_paths)]
 
 
 def plan_command(args):

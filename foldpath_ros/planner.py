@@ -242,6 +242,7 @@ class Plan:
                     'positions': np.asarray(trajectory.positions).tolist(),
                     'directions': np.asarray(trajectory.directions).tolist(),
                     'velocities': np.asarray(trajectory.velocities).tolist(),
+                    'spraying': np.asarray(trajectory.spraying, dtype=bool).tolist(),
                 }
             paths.append(entry)
         settings = {name: getattr(self.settings, name) for name in PlannerSettings.field_names()}

@@ -88,7 +88,7 @@ class PlannerClient:
         from sensor_msgs.msg import PointCloud2
         from std_msgs.msg import Float32MultiArray
         from std_srvs.srv import Trigger
-        from trajectory_msgs.msg import MultiDOFJointTrajectory
+        from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
         from visualization_msgs.msg import MarkerArray
 
         self.planner = planner
@@ -104,6 +104,7 @@ class PlannerClient:
         for slot in range(MAX_SLOTS):
             self._subscribe(PathMessage, f'paths/path_{slot:02d}', latched)
             self._subscribe(MultiDOFJointTrajectory, f'trajectories/path_{slot:02d}', latched)
+            self._subscribe(JointTrajectory, f'spray/path_{slot:02d}', latched)
         self._subscribe(Float32MultiArray, 'confidences', latched)
         self._subscribe(MarkerArray, 'markers', latched)
         self._subscribe(DiagnosticArray, '/diagnostics', 10, absolute=True)
@@ -181,8 +182,9 @@ class PlannerClient:
         """
         Wait for every output of the plan of the cloud stamped ``stamp``; return them.
 
-        Returns a dict: 'markers', 'paths' and 'trajectories' (the non-empty slots, in order),
-        'cleared' (slots holding an empty message with this stamp), 'confidences'.
+        Returns a dict: 'markers', 'paths', 'trajectories' and 'spray' (the non-empty slots,
+        in order), 'cleared' (slots whose path and spray signal are empty messages with this
+        stamp), 'confidences'.
         """
         def same(header):
             return (header.stamp.sec, header.stamp.nanosec) == (stamp.sec, stamp.nanosec)
@@ -196,28 +198,32 @@ class PlannerClient:
         count = sum(1 for m in marker_msg.markers if m.ns == 'paths')
 
         def complete():
-            paths, trajectories = [], []
+            paths, trajectories, spray = [], [], []
             for slot in range(count):
                 path = self.latest(f'paths/path_{slot:02d}')
                 trajectory = self.latest(f'trajectories/path_{slot:02d}')
-                if path is None or trajectory is None or not (
-                        same(path.header) and same(trajectory.header)):
+                gun = self.latest(f'spray/path_{slot:02d}')
+                if path is None or trajectory is None or gun is None or not (
+                        same(path.header) and same(trajectory.header) and same(gun.header)):
                     return None
                 paths.append(path)
                 trajectories.append(trajectory)
+                spray.append(gun)
             confidences = self.latest('confidences')
             if confidences is None or len(confidences.data) != count:
                 return None
-            return paths, trajectories, confidences
-        paths, trajectories, confidences = self.wait_for(complete, timeout,
-                                                         f'{count} path slots')
+            return paths, trajectories, spray, confidences
+        paths, trajectories, spray, confidences = self.wait_for(complete, timeout,
+                                                                f'{count} path slots')
         cleared = []
         for slot in range(count, MAX_SLOTS):
             path = self.latest(f'paths/path_{slot:02d}')
-            if path is not None and same(path.header) and not path.poses:
+            gun = self.latest(f'spray/path_{slot:02d}')
+            if (path is not None and same(path.header) and not path.poses
+                    and gun is not None and same(gun.header) and not gun.points):
                 cleared.append(slot)
         return {'markers': marker_msg, 'paths': paths, 'trajectories': trajectories,
-                'confidences': list(confidences.data), 'cleared': cleared}
+                'spray': spray, 'confidences': list(confidences.data), 'cleared': cleared}
 
     def publish(self, cloud):
         """Publish a PointCloud2 on the planner's cloud topic."""

@@ -235,6 +235,7 @@ def test_plan_command_writes_json_and_png(tmp_path, checkpoint, part, points, ca
         assert document['num_paths'] == len(document['paths']) <= 3
         first = document['paths'][0]
         assert len(first['poses'][0]) == 6 and len(first['trajectory']['t']) > 1
+        assert len(first['trajectory']['spraying']) == len(first['trajectory']['t'])
         assert png.stat().st_size > 10_000
         assert 'confidence' in capsys.readouterr().out
 

@@ -242,3 +242,39 @@ def test_serialized_plan_messages_match():
         assert deserialize_message(raw.paths[k], Path) == objects.paths[k]
         assert deserialize_message(raw.trajectories[k], MultiDOFJointTrajectory) == \
             objects.trajectories[k]
+
+
+def test_spray_signal_follows_the_retimed_spraying_flags():
+    """The gun signal is 1 exactly where the trajectory sprays, 0 at the ends and afterwards."""
+    limits = RetimeLimits(control_period=0.01, overtravel=0.05)
+    trajectory = retime_path(_raster(), limits)
+    header = Header(frame_id='part', stamp=Time(sec=7, nanosec=0))
+    message = messages.spray_message(trajectory, header)
+    assert message.joint_names == ['spray_gun'] and message.header.frame_id == 'part'
+    times = np.array([p.time_from_start.sec + p.time_from_start.nanosec * 1e-9
+                      for p in message.points])
+    values = np.array([p.positions[0] for p in message.points])
+    assert (np.diff(times) > 0).all() and set(values.tolist()) <= {0.0, 1.0}
+    assert values[0] == 0.0 and values[-1] == 0.0  # at rest and on the overtravel: off
+    assert times[-1] == pytest.approx(trajectory.t[-1], abs=1e-9)
+    # The step signal sampled at the trajectory's times reproduces its spraying flags.
+    held = values[np.searchsorted(times, trajectory.t + 1e-9, side='right') - 1]
+    expected = trajectory.spraying.astype(float)
+    expected[-1] = 0.0
+    np.testing.assert_array_equal(held, expected)
+    windows = messages.spray_windows(message)
+    assert windows and all(on < off for on, off in windows)
+    fired = sum(off - on for on, off in windows)
+    assert fired == pytest.approx(trajectory.spraying[:-1].sum() * 0.01, abs=0.011)
+    assert not messages.empty_spray(header).points
+
+
+def test_plan_messages_carry_one_spray_signal_per_path():
+    """plan_messages gives a spray message per path, in execution order, with the header."""
+    plan = _plan([_straight(), _raster()])
+    header = Header(frame_id='part', stamp=Time(sec=3, nanosec=5))
+    bundle = messages.plan_messages(plan, header, serialized=True)
+    assert len(bundle.spray) == len(bundle.paths) == 2
+    for message, trajectory in zip(bundle.spray, plan.trajectories):
+        assert (message.header.stamp.sec, message.header.stamp.nanosec) == (3, 5)
+        assert (messages.spray_windows(message) != []) == bool(trajectory.spraying.any())

@@ -15,6 +15,7 @@ from foldpath_ros.data.parts import make_part
 from foldpath_ros.data.surface import sample_surface
 from foldpath_ros.planner import Planner, PlannerSettings
 from foldpath_ros.ros.cloud import decode_cloud, encode_cloud
+from foldpath_ros.ros.messages import spray_message, spray_windows
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
@@ -86,7 +87,8 @@ def test_every_output_of_a_plan(nodes, part_points, checkpoint):
     client.publish(cloud)
     plan = client.plan_for(stamp)
     count = len(plan['paths'])
-    assert count == len(plan['trajectories']) == len(plan['confidences']) > 0
+    assert count == len(plan['trajectories']) == len(plan['spray']) == len(
+        plan['confidences']) > 0
     assert len([m for m in plan['markers'].markers if m.ns == 'paths']) == count
 
     expected = Planner.from_checkpoint(checkpoint).plan(
@@ -108,6 +110,10 @@ def test_every_output_of_a_plan(nodes, part_points, checkpoint):
                                  p.pose.orientation.z, p.pose.orientation.w]
                                 for p in path_msg.poses])
         np.testing.assert_allclose(np.linalg.norm(quaternions, axis=1), 1.0, atol=1e-9)
+        gun = plan['spray'][k]
+        assert gun.joint_names == ['spray_gun'] and gun.header.frame_id == 'part_frame'
+        assert spray_windows(gun) == spray_windows(
+            spray_message(expected.trajectories[k], gun.header))
     # The network's untrained paths still land in the part's neighbourhood once mapped back
     # to metres: within a few scale factors of the cloud's centroid.
     centre = part_points.mean(axis=0)
@@ -331,6 +337,7 @@ def test_demo_cell_against_the_node(nodes, tmp_path):
          '--points', '2000', '--png', str(png), '--timeout', '60', '--ros-args', '-r',
          f'__ns:={planner.namespace}'], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert 'path  confidence   length m  duration s' in result.stdout
+    assert 'path  confidence   length m  duration s  gun on s' in result.stdout
+    assert 's of motion, gun on for' in result.stdout
     assert 'replan: plan' in result.stdout
     assert png.stat().st_size > 10_000

@@ -2,9 +2,10 @@
 The demo cell: a scanner stand-in that shows the planner node doing its job over DDS.
 
 It publishes a part's point cloud (a procedural part, or a mesh file sampled on its surface)
-on ``cloud``, waits for the planner's outputs (markers, every ``paths/path_NN`` slot,
-``confidences``), calls ``replan`` and waits for the replanned outputs, then prints a table
-(path, confidence, length, duration) and writes a PNG of the part with its paths.
+on ``cloud``, waits for the planner's outputs (markers, every ``paths/path_NN`` and
+``spray/path_NN`` slot, ``confidences``), calls ``replan`` and waits for the replanned outputs,
+then prints a table (path, confidence, length, duration, time the gun is on) and writes a PNG
+of the part with its paths.
 
 Run beside a planner node (``scripts/demo.sh`` does both)::
 
@@ -20,6 +21,7 @@ import time
 
 from builtin_interfaces.msg import Time
 from foldpath_ros.ros.cloud import encode_cloud
+from foldpath_ros.ros.messages import spray_windows
 from nav_msgs.msg import Path as PathMessage
 import numpy as np
 import rclpy
@@ -29,6 +31,7 @@ from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 
@@ -96,7 +99,7 @@ class DemoCell(Node):
                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.cloud_pub = self.create_publisher(
             PointCloud2, 'cloud', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-        self.markers, self.confidences, self.paths = [], None, {}
+        self.markers, self.confidences, self.paths, self.spray = [], None, {}, {}
         self.create_subscription(MarkerArray, 'markers', self.markers.append, self.latched)
         self.create_subscription(Float32MultiArray, 'confidences', self._on_confidences,
                                  self.latched)
@@ -110,9 +113,13 @@ class DemoCell(Node):
         for slot in range(count):
             if slot not in self.paths:
                 self.paths[slot] = None
+                self.spray[slot] = None
                 self.create_subscription(
                     PathMessage, f'paths/path_{slot:02d}',
                     lambda msg, slot=slot: self.paths.__setitem__(slot, msg), self.latched)
+                self.create_subscription(
+                    JointTrajectory, f'spray/path_{slot:02d}',
+                    lambda msg, slot=slot: self.spray.__setitem__(slot, msg), self.latched)
 
     def spin_until(self, predicate, timeout, what):
         """Spin until ``predicate()`` is truthy; return its value or raise DemoError."""
@@ -137,12 +144,14 @@ class DemoCell(Node):
 
         def complete():
             paths = [self.paths.get(slot) for slot in range(count)]
-            if any(p is None or p.header.stamp != stamp for p in paths):
+            spray = [self.spray.get(slot) for slot in range(count)]
+            if any(m is None or m.header.stamp != stamp for m in paths + spray):
                 return None
             if self.confidences is None or len(self.confidences.data) != count:
                 return None
-            return paths, list(self.confidences.data)
-        return self.spin_until(complete, timeout, f'{count} paths and their confidences')
+            return paths, spray, list(self.confidences.data)
+        return self.spin_until(complete, timeout,
+                               f'{count} paths, their spray signals and confidences')
 
     def replan(self, timeout):
         """Call ``replan``; return its response or raise DemoError."""
@@ -172,7 +181,7 @@ def run(args):
         cloud = encode_cloud(points, frame_id=args.frame, stamp=stamp)
         started = time.monotonic()
         cell.cloud_pub.publish(cloud)
-        paths, confidences = cell.wait_for_plan(stamp, 0, args.timeout)
+        paths, _, confidences = cell.wait_for_plan(stamp, 0, args.timeout)
         latency = time.monotonic() - started
         print(f'demo cell: plan received {latency * 1e3:.0f} ms after publishing the cloud: '
               f'{len(paths)} paths')
@@ -182,19 +191,22 @@ def run(args):
         if not response.success:
             raise DemoError(f'replan failed: {response.message}')
         print(f'demo cell: replan: {response.message}')
-        paths, confidences = cell.wait_for_plan(stamp, before, args.timeout)
+        paths, spray, confidences = cell.wait_for_plan(stamp, before, args.timeout)
         if not paths:
             raise DemoError('the planner published a plan with no path (all below the '
                             'confidence threshold?)')
         rows, polylines = [], []
-        for k, (path_msg, confidence) in enumerate(zip(paths, confidences)):
+        for k, (path_msg, gun, confidence) in enumerate(zip(paths, spray, confidences)):
             positions, length, duration = path_summary(path_msg)
             polylines.append(positions)
+            firing = sum(off - on for on, off in spray_windows(gun))
             rows.append({'path': k, 'confidence': confidence, 'length': length,
-                         'duration': duration})
+                         'duration': duration, 'firing': firing})
         print(format_table(rows))
         total = sum(row['duration'] for row in rows)
-        print(f'{len(rows)} paths, {total:.1f} s of spraying, frame {paths[0].header.frame_id}')
+        fired = sum(row['firing'] for row in rows)
+        print(f'{len(rows)} paths, {total:.1f} s of motion, gun on for {fired:.1f} s, frame '
+              f'{paths[0].header.frame_id}')
         render_plan(args.png, polylines, confidences, points=points, vertices=vertices,
                     faces=faces, title=f'{description}: {len(rows)} paths from the planner')
         print(f'demo cell: wrote {args.png}')

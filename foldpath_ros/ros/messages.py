@@ -27,10 +27,13 @@ from nav_msgs.msg import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 from std_msgs.msg import ColorRGBA, Float32MultiArray, Header, MultiArrayDimension
-from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
+from trajectory_msgs.msg import (JointTrajectory, JointTrajectoryPoint, MultiDOFJointTrajectory,
+                                 MultiDOFJointTrajectoryPoint)
 from visualization_msgs.msg import Marker, MarkerArray
 
 TCP_JOINT = 'tcp'
+# Joint of the spray gun's on/off signal (spray/path_NN): position 1.0 = firing.
+GUN_JOINT = 'spray_gun'
 
 _NANO = 1_000_000_000
 
@@ -247,6 +250,48 @@ def trajectory_message(samples, header):
     return message
 
 
+def spray_message(trajectory, header):
+    """
+    Return the spray gun's on/off signal of a retimed path as a ``JointTrajectory``.
+
+    One joint, ``spray_gun`` (:data:`GUN_JOINT`), position 1.0 = firing, 0.0 = off, as a step
+    signal: each point's value holds until the next point's ``time_from_start`` (the same
+    clock as the path's trajectory). Points: t = 0, every sample where the state changes,
+    and the last sample (off). The gun fires where ``Trajectory.spraying`` is set: on the
+    input path (not its overtravel) at the constant spray speed (within ``SPRAY_SPEED_BAND``).
+    """
+    message = JointTrajectory(header=copy_header(header), joint_names=[GUN_JOINT])
+    firing = np.asarray(trajectory.spraying, dtype=bool)  # (K,)
+    if not len(firing):
+        return message
+    switches = np.flatnonzero(np.diff(firing.astype(np.int8))) + 1  # first sample of a state
+    rows = np.unique(np.concatenate([[0], switches, [len(firing) - 1]]))
+    values = firing[rows].astype(np.float64)
+    values[-1] = 0.0  # off at the end of the path
+    message.points = [JointTrajectoryPoint(positions=[float(value)],
+                                           time_from_start=duration_of(trajectory.t[row]))
+                      for row, value in zip(rows.tolist(), values.tolist())]
+    return message
+
+
+def spray_windows(message):
+    """Return the firing intervals ``[(t_on, t_off), ...]`` (s) of a :func:`spray_message`."""
+    windows, start = [], None
+    for point in message.points:
+        t = point.time_from_start.sec + point.time_from_start.nanosec * 1e-9
+        if point.positions[0] > 0.5 and start is None:
+            start = t
+        elif point.positions[0] <= 0.5 and start is not None:
+            windows.append((start, t))
+            start = None
+    return windows
+
+
+def empty_spray(header):
+    """Return an empty spray-gun ``JointTrajectory`` (clears an unused slot)."""
+    return JointTrajectory(header=copy_header(header), joint_names=[GUN_JOINT])
+
+
 def empty_path(header):
     """Return an empty ``nav_msgs/Path`` (clears a slot the current plan does not use)."""
     return Path(header=copy_header(header))
@@ -322,6 +367,7 @@ class PlanMessages:
 
     paths: list           # nav_msgs/Path per path, execution order (or its CDR bytes)
     trajectories: list    # trajectory_msgs/MultiDOFJointTrajectory per path (or bytes)
+    spray: list           # trajectory_msgs/JointTrajectory per path: the gun's on/off signal
     confidences: Float32MultiArray
     markers: MarkerArray
 
@@ -339,11 +385,12 @@ def plan_messages(plan, header, tcp_standoff=None, nozzle_axis=None, serialized=
     axis = settings.nozzle_axis if nozzle_axis is None else nozzle_axis
     to_path = cdr.serialize_path if serialized else path_message
     to_trajectory = cdr.serialize_trajectory if serialized else trajectory_message
-    paths, trajectories = [], []
+    paths, trajectories, spray = [], [], []
     for trajectory in plan.trajectories:
         samples = tool_samples(trajectory, standoff, axis)
         paths.append(to_path(samples, header))
         trajectories.append(to_trajectory(samples, header))
-    return PlanMessages(paths=paths, trajectories=trajectories,
+        spray.append(spray_message(trajectory, header))
+    return PlanMessages(paths=paths, trajectories=trajectories, spray=spray,
                         confidences=confidences_message(plan.confidences),
                         markers=marker_array(plan, header, tcp_standoff=standoff))

@@ -39,7 +39,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
 from std_srvs.srv import Trigger
-from trajectory_msgs.msg import MultiDOFJointTrajectory
+from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 RELIABILITIES = ('best_effort', 'reliable')
@@ -122,7 +122,7 @@ class PlannerNode(Node):
         self._stopping = False
         self._latest = None  # (points, header, decode_ms) of the newest valid cloud
         self._live_slots = 0
-        self._path_publishers, self._trajectory_publishers = [], []
+        self._path_publishers, self._trajectory_publishers, self._spray_publishers = [], [], []
         self._stats = {'received': 0, 'dropped': 0, 'rejected': 0, 'planned': 0,
                        'plan_failures': 0}
         self._rejections = {}
@@ -409,20 +409,25 @@ class PlannerNode(Node):
             self._trajectory_publishers.append(
                 self.create_publisher(MultiDOFJointTrajectory, f'trajectories/{name}',
                                       self._latched))
-        return self._path_publishers[slot], self._trajectory_publishers[slot]
+            self._spray_publishers.append(
+                self.create_publisher(JointTrajectory, f'spray/{name}', self._latched))
+        return (self._path_publishers[slot], self._trajectory_publishers[slot],
+                self._spray_publishers[slot])
 
     def _publish(self, bundle, header):
         """Publish one plan's messages together; clear slots the previous plan used."""
         with self._publish_lock:
             count = len(bundle.paths)
             for slot in range(max(count, self._live_slots)):
-                path_pub, trajectory_pub = self._publishers_for(slot)
+                path_pub, trajectory_pub, spray_pub = self._publishers_for(slot)
                 if slot < count:
                     path_pub.publish(bundle.paths[slot])
                     trajectory_pub.publish(bundle.trajectories[slot])
+                    spray_pub.publish(bundle.spray[slot])
                 else:
                     path_pub.publish(messages.empty_path(header))
                     trajectory_pub.publish(messages.empty_trajectory(header))
+                    spray_pub.publish(messages.empty_spray(header))
             self._live_slots = count
             self._confidences_pub.publish(bundle.confidences)
             self._markers_pub.publish(bundle.markers)
