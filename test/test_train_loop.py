@@ -278,3 +278,60 @@ def test_thread_split_step_gives_the_one_thread_gradient(tmp_path):
         assert split_record[key] == pytest.approx(value, rel=1e-5, abs=1e-7), key
     for name, grad in one_grads.items():
         torch.testing.assert_close(split_grads[name], grad, rtol=1e-4, atol=1e-6)
+
+
+def test_init_warm_starts_from_a_checkpoint(tmp_path, capsys):
+    """--init: the run starts from the checkpoint's weights; mismatches and --resume refused."""
+    import yaml
+
+    from foldpath_ros.cli import main
+    from foldpath_ros.data.streaming import procedural_scale_factor
+    from foldpath_ros.model.checkpoint import save_checkpoint
+    from foldpath_ros.model.foldpath import build_model
+
+    torch.manual_seed(123)
+    scale = procedural_scale_factor(['cuboids'])  # what a cuboids stream run uses
+    source = save_checkpoint(tmp_path / 'source', build_model(model_config_from_dict(TINY)),
+                             normalization_scale=scale, categories=['cuboids'],
+                             metadata={'step': 77, 'samples_seen': 1234})
+    items = [box_sample()] * 2
+    config = trainer(tmp_path / 'warm', items).config
+    started = Trainer(model_config_from_dict(TINY), config, tmp_path / 'warm2',
+                      MapData(items, config, 0, 1), [], scale, ['cuboids'],
+                      progress=False, init_from=source)
+    expected = load_checkpoint(source).model.state_dict()
+    for name, value in started.model.state_dict().items():
+        torch.testing.assert_close(value, expected[name], rtol=0, atol=0)
+    assert started.init_from == {'path': str(source), 'samples_seen': 1234, 'step': 77}
+    cold = trainer(tmp_path / 'cold', items)
+    assert any(not torch.equal(value, expected[name])
+               for name, value in cold.model.state_dict().items())
+    # Another architecture or scale is refused, naming what differs.
+    other = dict(TINY, width=16)
+    with pytest.raises(ValueError, match='architecture differs .* width'):
+        Trainer(model_config_from_dict(other), config, tmp_path / 'w3',
+                MapData(items, config, 0, 1), [], scale, ['cuboids'], progress=False,
+                init_from=source)
+    with pytest.raises(ValueError, match='normalization_scale'):
+        Trainer(model_config_from_dict(TINY), config, tmp_path / 'w4',
+                MapData(items, config, 0, 1), [], 2.0 * scale, ['cuboids'], progress=False,
+                init_from=source)
+    # Through the CLI: a short warm run records where it started; --init with --resume and a
+    # missing checkpoint give a clear error and exit status 1.
+    preset = tmp_path / 'tiny.yaml'
+    preset.write_text(yaml.safe_dump({'model': TINY, 'train': {
+        'batch_size': 2, 'max_steps': 2, 'stream_epoch_size': 4, 'log_every': 1,
+        'heldout_size': 1, 't_min': 8, 't_max': 16, 'workers': 0, 'lr': 1e-3}}))
+    out = tmp_path / 'run'
+    common = ['--categories', 'cuboids', '--no-progress', '--threads', '1',
+              '--set', 'centre=surface']
+    assert main(['train', '--config', str(preset), '--data', 'stream', '--out', str(out),
+                 '--init', str(source)] + common) == 0
+    assert load_checkpoint(out / 'last').metadata['init_from']['path'] == str(source)
+    assert json.loads((out / 'run_config.json').read_text())['init_from']['step'] == 77
+    assert main(['train', '--out', str(out), '--resume', '--init', str(source)]) == 1
+    assert '--init starts a new run' in capsys.readouterr().err
+    assert main(['train', '--config', str(preset), '--data', 'stream', '--out',
+                 str(tmp_path / 'z'), '--init', str(tmp_path / 'missing.safetensors')]
+                + common) == 1
+    assert 'missing' in capsys.readouterr().err

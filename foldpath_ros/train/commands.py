@@ -6,6 +6,8 @@ The ``foldpath train`` command: train FoldPath on a PaintNet-format folder or th
     foldpath train --config configs/small.yaml --data stream --out runs/small
     foldpath train --config configs/small.yaml --data data/procedural --out runs/small
     foldpath train --out runs/small --resume --max-minutes 60
+    foldpath train --config configs/small.yaml --data stream --out runs/more \
+        --init models/foldpath_small.safetensors          # warm start, fresh schedule
     torchrun --nproc-per-node 2 -m foldpath_ros.cli train --config ... --data ... --out ...
 
 The preset's ``model:`` section builds the network, its ``train:`` section (optional) sets the
@@ -31,6 +33,10 @@ def register(subparsers):
     parser.add_argument('--out', type=Path, required=True, help='run folder (RUN_DIR)')
     parser.add_argument('--resume', action='store_true',
                         help='continue the run in RUN_DIR exactly where it stopped')
+    parser.add_argument('--init', type=Path, default=None, metavar='CKPT',
+                        help='start a new run from the weights of CKPT (X.safetensors, same '
+                        'architecture and normalisation scale), with a fresh optimizer and '
+                        'learning-rate schedule')
     parser.add_argument('--max-minutes', type=float, default=None,
                         help='stop with a checkpoint after this many minutes (resume later)')
     parser.add_argument('--stop-at-step', type=int, default=None,
@@ -177,6 +183,9 @@ def run_train(args):
         torch.set_num_threads(args.threads)
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise ValueError(f'--max-minutes must be > 0, got {args.max_minutes}')
+    if args.init is not None and args.resume:
+        raise ValueError('--init starts a new run from a checkpoint; --resume continues one '
+                         '(its weights are in its state): use one of them')
     model_config, config, data = _configs(args)
     dist_info = init_distributed(args.device)
     try:
@@ -192,7 +201,8 @@ def run_train(args):
         trainer = Trainer(model_config, config, args.out, train_data, heldout, scale,
                           categories, dist_info=dist_info, resume=args.resume,
                           max_minutes=args.max_minutes, progress=not args.no_progress,
-                          data_spec=str(data), stop_at_step=args.stop_at_step)
+                          data_spec=str(data), stop_at_step=args.stop_at_step,
+                          init_from=args.init)
         summary = trainer.run()
     finally:
         if dist_info.initialised_here:

@@ -468,8 +468,15 @@ class Trainer:
 
     def __init__(self, model_config, config, out_dir, train_data, heldout_items,
                  normalization_scale, categories, dist_info=None, resume=False,
-                 max_minutes=None, progress=True, data_spec=None, stop_at_step=None):
-        """Build model, optimizer, schedule; restore the state when resuming."""
+                 max_minutes=None, progress=True, data_spec=None, stop_at_step=None,
+                 init_from=None):
+        """
+        Build model, optimizer, schedule; restore the state when resuming.
+
+        ``init_from`` (a checkpoint of the same architecture and normalisation scale) starts a
+        new run from its weights, with a fresh optimizer and schedule (a warm start; a resumed
+        run ignores it: its weights are in its own state).
+        """
         from foldpath_ros.model.foldpath import FoldPath
 
         self.model_config = model_config
@@ -494,6 +501,9 @@ class Trainer:
 
         torch.manual_seed(config.seed)  # identical initial weights on every rank
         self.model = FoldPath(model_config).to(self.dist.device)
+        self.init_from = None
+        if init_from is not None and not resume:
+            self._warm_start(init_from)
         # fused Adam: one kernel over all parameters; the per-tensor default costs more than
         # the whole backward pass of the small model on a CPU.
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr,
@@ -521,6 +531,29 @@ class Trainer:
             self.net = DistributedDataParallel(
                 self.net, device_ids=None if self.dist.device == 'cpu' else [self.dist.device])
 
+    def _warm_start(self, path):
+        """Load the weights of checkpoint ``path``; refuse another architecture or scale."""
+        from foldpath_ros.model.checkpoint import load_checkpoint
+        from foldpath_ros.model.config import model_config_to_dict
+
+        loaded = load_checkpoint(path)
+        ours, theirs = model_config_to_dict(self.model_config), model_config_to_dict(
+            loaded.config)
+        if ours != theirs:
+            differ = sorted(key for key in set(ours) | set(theirs)
+                            if ours.get(key) != theirs.get(key))
+            raise ValueError(f'--init {path}: its architecture differs from the run\'s in '
+                             f'{", ".join(differ)}')
+        if not math.isclose(loaded.normalization_scale, self.normalization_scale,
+                            rel_tol=1e-9):
+            raise ValueError(f'--init {path}: normalization_scale {loaded.normalization_scale} '
+                             f'!= the run\'s {self.normalization_scale} (the weights are tied '
+                             'to it)')
+        self.model.load_state_dict(loaded.model.state_dict())
+        self.init_from = {'path': str(path),
+                          'samples_seen': loaded.metadata.get('samples_seen'),
+                          'step': loaded.metadata.get('step')}
+
     # ------------------------------------------------------------------ run folder
 
     def _write_run_config(self):
@@ -530,7 +563,7 @@ class Trainer:
                     'train': self.config.to_dict(),
                     'normalization_scale': self.normalization_scale,
                     'categories': self.categories, 'world_size': self.dist.world,
-                    'data': self.data_spec}
+                    'data': self.data_spec, 'init_from': self.init_from}
         (self.out_dir / 'run_config.json').write_text(json.dumps(document, indent=2) + '\n')
 
     def _log(self, record):
@@ -544,6 +577,8 @@ class Trainer:
 
         metadata = {'step': self.step, 'epoch': self.step // self.steps_per_epoch,
                     'samples_seen': self.samples_seen, 'train_config': self.config.to_dict()}
+        if self.init_from is not None:
+            metadata['init_from'] = self.init_from
         metadata.update(extra or {})
         save_checkpoint(self.out_dir / stem, self.model,
                         normalization_scale=self.normalization_scale,
@@ -587,6 +622,7 @@ class Trainer:
         if not isinstance(state, dict) or state.get('format') != STATE_FORMAT:
             raise ValueError(f'{state_path}: not a {STATE_FORMAT} file')
         run_config = json.loads((self.out_dir / 'run_config.json').read_text())
+        self.init_from = run_config.get('init_from')
         stored = run_config.get('train', {})
         changed = sorted(k for k, v in self.config.to_dict().items()
                          if k not in RESUME_FREE and stored.get(k) != v)
