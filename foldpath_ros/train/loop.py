@@ -542,12 +542,12 @@ class Trainer:
         if ours != theirs:
             differ = sorted(key for key in set(ours) | set(theirs)
                             if ours.get(key) != theirs.get(key))
-            raise ValueError(f'--init {path}: its architecture differs from the run\'s in '
+            raise ValueError(f'--init {path}: its architecture differs from this run in '
                              f'{", ".join(differ)}')
         if not math.isclose(loaded.normalization_scale, self.normalization_scale,
                             rel_tol=1e-9):
             raise ValueError(f'--init {path}: normalization_scale {loaded.normalization_scale} '
-                             f'!= the run\'s {self.normalization_scale} (the weights are tied '
+                             f'!= this run {self.normalization_scale} (the weights are tied '
                              'to it)')
         self.model.load_state_dict(loaded.model.state_dict())
         self.init_from = {'path': str(path),
