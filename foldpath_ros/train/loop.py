@@ -547,8 +547,8 @@ class Trainer:
         if not math.isclose(loaded.normalization_scale, self.normalization_scale,
                             rel_tol=1e-9):
             raise ValueError(f'--init {path}: normalization_scale {loaded.normalization_scale} '
-                             f'!= this run {self.normalization_scale} (the weights are tied '
-                             'to it)')
+                             f'differs from this run, {self.normalization_scale} (the weights are '
+                             'tied to it)')
         self.model.load_state_dict(loaded.model.state_dict())
         self.init_from = {'path': str(path),
                           'samples_seen': loaded.metadata.get('samples_seen'),
