@@ -269,7 +269,7 @@ def main(argv=None):
           f'{os.cpu_count()} CPUs, torch threads {torch.get_num_threads()}')
 
     # Baselines in this process: the core alone on the same cloud, with the node's settings
-    # (path_smoothing 0.02 m, one retiming process per core) and with the raw network poses
+    # (path_smoothing 0.015 m, one retiming process per core) and with the raw network poses
     # retimed one after another in the planning thread (the pipeline before both existed).
     planner = Planner.from_checkpoint(model, settings=PlannerSettings(
         confidence_threshold=threshold, max_paths=max_paths, retime_workers=0))

@@ -18,7 +18,9 @@ arc length:
    end tangents, so the filter neither shortens the path nor bends its ends;
 3. filter positions and directions (``scipy.ndimage.gaussian_filter1d``, truncated at 4
    sigma), renormalise the directions;
-4. resample back to ``T`` poses, uniform in the arc length of the filtered curve.
+4. resample back to the ``T`` input poses' arc-length fractions along the filtered curve
+   (a uniformly sampled network path stays uniform; a sparse expert path keeps its vertices
+   at its corners).
 
 The filter's effect on a clean path is second order in ``sigma``: a semicircular U-turn of
 radius ``r`` is cut by about ``sigma**2 / (2 r)`` (1 mm for ``sigma`` = 1 cm, ``r`` = 5 cm);
@@ -81,6 +83,7 @@ def smooth_path(path, sigma):
     length = float(arc[-1])
     if sigma == 0.0 or length <= 0.0:
         return path.copy()
+    original = path
     # Drop repeated poses (zero-length steps) so the arc length is strictly increasing.
     keep = np.concatenate([[True], np.diff(arc) > 1e-12])
     path, arc = path[keep], arc[keep]
@@ -100,9 +103,10 @@ def smooth_path(path, sigma):
     # Unit directions; where they averaged away, the nearest input pose's direction.
     nearest = np.clip(np.searchsorted(arc, grid), 0, len(arc) - 1)  # (G,)
     filtered[:, 3:] = _unit_or(filtered[:, 3:], path[nearest, 3:])
-    # Back to T poses, uniform in the arc length of the filtered curve.
+    # Back to T poses, at the input poses' arc-length fractions along the filtered curve (a
+    # sparse path keeps its vertices where they were: its corners stay corners).
     smooth_arc = _arc_length(filtered[:, :3])
-    samples = np.linspace(0.0, smooth_arc[-1], int(keep.size))
+    samples = _arc_length(original[:, :3]) / length * smooth_arc[-1]  # (T,)
     out = _resample(filtered, smooth_arc, samples)  # (T, 6)
     nearest = np.clip(np.searchsorted(smooth_arc, samples), 0, count - 1)  # (T,)
     out[:, 3:] = _unit_or(out[:, 3:], filtered[nearest, 3:])

@@ -44,7 +44,7 @@ def register(subparsers):
                         help='trajectory sample period, s (default 0.01)')
     parser.add_argument('--path-smoothing', type=float, default=None,
                         help='Gaussian low-pass of each path along its arc length before '
-                        'retiming, m (default 0.02; 0: the raw network poses)')
+                        'retiming, m (default 0.015; 0: the raw network poses)')
     parser.add_argument('--retime-workers', type=int, default=0,
                         help='processes retiming the paths in parallel (default 0: one per '
                         'CPU core, at most 4; 1: in this process)')

@@ -112,8 +112,9 @@ class PlannerSettings:
     # Clouds above this many points are thinned (seeded uniform subset) before FPS.
     max_fps_input: int = 100_000
     # Gaussian low-pass (m, standard deviation along the arc length) applied to each network
-    # path before ordering and retiming (foldpath_ros.path_filter); 0: the raw poses.
-    path_smoothing: float = 0.02
+    # path before ordering and retiming (foldpath_ros.path_filter); 0: the raw poses. 1.5 cm:
+    # expert cuboid paths filtered so keep 99 % of their paint coverage (94 % at 2 cm).
+    path_smoothing: float = 0.015
     # Processes that retime a plan's paths in parallel; 0: one per CPU core (at most 4);
     # 1: in the planning thread. The workers are started with ``spawn``, which imports the
     # main module again: a script that plans with more than one worker must keep its

@@ -39,7 +39,8 @@ def read_report(folder):
 def test_oracle_predictions_score_perfectly(dataset, tmp_path):
     write_gt_as_predictions(dataset, tmp_path / 'pred')
     assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
-                 '--out', str(tmp_path / 'report'), '--no-progress', '--no-figures']) == 0
+                 '--out', str(tmp_path / 'report'), '--no-progress', '--no-figures',
+                 '--path-smoothing', '0']) == 0
     summary = read_report(tmp_path / 'report')
     assert summary['AP_DTW'] == pytest.approx(100.0)
     assert summary['AP_DTW_50'] == pytest.approx(100.0)
@@ -48,6 +49,29 @@ def test_oracle_predictions_score_perfectly(dataset, tmp_path):
     assert summary['PCD'] < 1.0  # full-resolution GT against itself resampled
     assert summary['samples'] == 2 and summary['samples_without_prediction'] == 0
     assert (tmp_path / 'report' / 'report.md').read_text().count('| cuboids |') == 1
+
+
+def test_coverage_retimes_predictions_through_the_planner_low_pass(dataset, tmp_path):
+    """Zigzagged GT paints little when retimed raw, much more after the planner's low-pass."""
+    rng = np.random.default_rng(0)
+    for name in paintnet.read_split(dataset, 'cuboids', 'test'):
+        paths = []
+        for path in paintnet.read_sample(dataset / 'cuboids' / name).paths:
+            noisy = np.asarray(path, dtype=np.float64).copy()
+            noisy[:, :3] += rng.normal(scale=2e-3, size=(len(noisy), 3))  # 1 cm poses
+            paths.append(noisy)
+        layout.write_prediction(tmp_path / 'pred', 'cuboids', name, paths,
+                                np.full(len(paths), 0.9))
+    coverage = {}
+    for sigma in ('0', '0.015'):
+        out = tmp_path / f'report_{sigma}'
+        assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
+                     '--out', str(out), '--no-progress', '--no-figures', '--max-samples', '1',
+                     '--path-smoothing', sigma]) == 0
+        coverage[sigma] = read_report(out)['coverage']
+        settings = json.loads((out / 'report.json').read_text())['settings']
+        assert settings['path_smoothing_m'] == float(sigma)
+    assert coverage['0.015'] > coverage['0'] + 20.0, coverage
 
 
 def test_dropping_paths_lowers_ap_and_coverage_as_predicted(dataset, tmp_path):

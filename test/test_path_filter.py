@@ -68,8 +68,8 @@ def test_straight_line_is_unchanged():
     assert out.shape == path.shape
     np.testing.assert_allclose(out[[0, -1], :3], path[[0, -1], :3], atol=1e-12)
     np.testing.assert_allclose(out[:, 1:], path[:, 1:], atol=1e-12)
-    # Resampled uniformly in arc length.
-    np.testing.assert_allclose(np.diff(out[:, 0]), 1.0 / 99, rtol=1e-9)
+    # The poses keep their arc-length positions (here non-uniform).
+    np.testing.assert_allclose(out[:, 0], path[:, 0], atol=1e-12)
 
 
 def test_clean_raster_moves_by_the_predicted_corner_cut():
@@ -136,3 +136,14 @@ def test_repeated_poses_are_tolerated():
     path = np.repeat(path, 2, axis=0)  # every pose twice
     out = smooth_path(path, 0.01)
     assert out.shape == path.shape and np.isfinite(out).all()
+
+
+def test_a_sparse_raster_keeps_its_corners():
+    """Few vertices (a pass = 2 poses): the output keeps them where they were, near corners."""
+    corners = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.1, 0.0], [0.0, 0.1, 0.0],
+                        [0.0, 0.2, 0.0], [1.0, 0.2, 0.0]])
+    path = _with_directions(corners)
+    out = smooth_path(path, 0.02)
+    assert out.shape == path.shape
+    # Each vertex moves by about the corner cut of a 0.1 m turn, far less than the spacing.
+    assert np.linalg.norm(out[:, :3] - corners, axis=1).max() < 0.03

@@ -33,6 +33,9 @@ def _add_scoring_arguments(parser):
                         help='skip the paint-coverage simulation (the slow part)')
     parser.add_argument('--coverage-samples', type=int, default=None,
                         help='simulate coverage on at most K samples per category')
+    parser.add_argument('--path-smoothing', type=float, default=0.015,
+                        help='low-pass (m) of the predicted paths before they are retimed for '
+                        "coverage, as the planner does (default 0.015, the planner's; 0: raw)")
     parser.add_argument('--workers', type=int, default=1,
                         help='processes for the DTW F-scores (default 1)')
     parser.add_argument('--no-figures', action='store_true', help='write no PNG figures')
@@ -138,7 +141,7 @@ def _score_and_report(args, pred_dir, method, extra_settings):
     options = ScoreOptions(confidence_threshold=args.confidence_threshold,
                            coverage=not args.no_coverage,
                            coverage_samples=args.coverage_samples, workers=args.workers,
-                           max_samples=args.max_samples)
+                           max_samples=args.max_samples, path_smoothing=args.path_smoothing)
     categories = _categories(args)
     summaries, samples = score_predictions(pred_dir, args.data, args.split, categories,
                                            options, _progress(args))
@@ -147,7 +150,7 @@ def _score_and_report(args, pred_dir, method, extra_settings):
                     theta_deg=options.theta_deg, gt_max_spacing_m=options.gt_max_spacing,
                     confidence_threshold=options.confidence_threshold,
                     coverage=options.coverage, coverage_samples=options.coverage_samples,
-                    max_samples=options.max_samples)
+                    max_samples=options.max_samples, path_smoothing_m=options.path_smoothing)
     files = write_report(args.out, summaries, samples, method, settings,
                          figures=not args.no_figures)
     print(markdown_table(summaries, method))

@@ -15,7 +15,9 @@ For each category of the data set, for the samples of a split (``test`` by defau
   describes); averaged over samples. A sample without any prediction has no PCD; the count of
   such samples is reported.
 - Coverage (:mod:`.coverage`): per sample, the expert paths and the predictions above the
-  threshold, each retimed by :func:`foldpath_ros.retime.retime_path` with default limits
+  threshold (the predictions low-pass filtered first, ``path_smoothing``, as the planner
+  does before it retimes), each retimed by :func:`foldpath_ros.retime.retime_path` with
+  default limits
   (:func:`.coverage.retime_paths`: one retry with a relaxed deviation bound; predicted paths
   that still cannot be retimed paint nothing and are counted as ``retime_skipped``) and
   simulated on the part's mesh; coverage % and thickness CV averaged over samples.
@@ -28,6 +30,7 @@ from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
 from foldpath_ros.metrics.predictions import read_prediction
+from foldpath_ros.path_filter import smooth_path
 import numpy as np
 
 
@@ -55,6 +58,10 @@ class ScoreOptions:
     max_samples: int = None
     # Keep per-sample films and paths for this many samples per category (figures).
     keep_samples: int = 3
+    # Low-pass (m) applied to the predicted paths before they are retimed for coverage, as
+    # the planner does (foldpath_ros.path_filter, PlannerSettings.path_smoothing); the
+    # expert's reference film uses its paths as they are. 0: the raw predictions.
+    path_smoothing: float = 0.015
 
     def __post_init__(self):
         """Validate the numbers, naming the field."""
@@ -64,6 +71,9 @@ class ScoreOptions:
                 raise ValueError(f'{name} must be a positive number, got {value!r}')
         if not 0 < self.theta_deg < 180:
             raise ValueError(f'theta_deg must be in (0, 180), got {self.theta_deg}')
+        from foldpath_ros.path_filter import check_sigma
+
+        check_sigma(self.path_smoothing)
         for name in ('workers', 'max_samples', 'coverage_samples', 'keep_samples'):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or value < 0 or
@@ -161,7 +171,8 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         if do_coverage:
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
             reference_traj, _ = paint.retime_paths(sample.paths)
-            predicted_traj, skipped = paint.retime_paths([prediction.paths[k] for k in keep])
+            predicted_traj, skipped = paint.retime_paths(
+                [smooth_path(prediction.paths[k], options.path_smoothing) for k in keep])
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
