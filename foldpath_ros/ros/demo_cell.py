@@ -9,7 +9,7 @@ of the part with its paths.
 
 Run beside a planner node (``scripts/demo.sh`` does both)::
 
-    python -m foldpath_ros.ros.demo_cell [--category cuboids --seed 0 | --mesh part.obj]
+    python -m foldpath_ros.ros.demo_cell [--category windows --seed 0 | --mesh part.obj]
         [--png demo.png] [--timeout 120] [--ros-args -r __ns:=/cell]
 
 Exit status 0 when a plan with at least one path arrived and ``replan`` succeeded, 1 otherwise
@@ -42,8 +42,9 @@ class DemoError(RuntimeError):
 def parse_arguments(argv):
     """Parse the demo cell's own arguments (ROS arguments already removed)."""
     parser = argparse.ArgumentParser(prog='demo_cell', description=__doc__.split('\n\n')[0])
-    parser.add_argument('--category', default='cuboids',
-                        help='procedural part category (cuboids, windows, shelves, containers)')
+    parser.add_argument('--category', default='windows',
+                        help='procedural part category (cuboids, windows, shelves, containers; '
+                        'default windows: the category the shipped model paints best)')
     parser.add_argument('--seed', type=int, default=0, help='procedural part seed')
     parser.add_argument('--mesh', default=None, help='use this mesh file instead')
     parser.add_argument('--units', default='m', choices=('m', 'mm'), help='mesh length unit')
