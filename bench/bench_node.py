@@ -327,7 +327,7 @@ def main(argv=None):
         for _ in range(3):  # warm-up plans, not measured
             key, sent = publish()
             recorder.wait_complete(key, sent, 60.0)
-        latencies = []
+        latencies, first_outputs, spreads = [], [], []
         for _ in range(args.clouds):
             key, sent = publish()
             done = recorder.wait_complete(key, sent, 60.0)
@@ -336,6 +336,10 @@ def main(argv=None):
                 status = 1
                 continue
             latencies.append((done - sent) * 1e3)
+            with recorder.lock:
+                first = min(recorder.arrivals[key].values())
+            first_outputs.append((first - sent) * 1e3)  # cloud out -> first output in
+            spreads.append((done - first) * 1e3)  # first -> last output of the plan
         rss_after = rss_mb(node.pid)
         p50, p95 = percentile(latencies, 50), percentile(latencies, 95)
         stages = {}
@@ -346,6 +350,9 @@ def main(argv=None):
               f'{p95:.0f} ms (target p50 <= 250 ms: ratio {p50 / 250:.2f}); ratio to the core '
               f'with the node settings {p50 / percentile(core_ms, 50):.2f}, to the raw '
               f'in-process core {p50 / percentile(raw_ms, 50):.2f}')
+        print(f'arrivals: first output {percentile(first_outputs, 50):.0f} ms after the cloud '
+              f'was published, the last {percentile(spreads, 50):.0f} ms after the first '
+              '(medians)')
         print('node stage medians (ms): ' + ', '.join(
             f'{stage} {np.median(values):.1f}' for stage, values in stages.items()))
         print(f'node RSS after the latency phase: {rss_after:.0f} MiB (target <= 1536: '
