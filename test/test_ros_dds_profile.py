@@ -6,7 +6,7 @@ from foldpath_ros.ros.dds_profile import HEARTBEAT_PERIOD_NS, install_writer_pro
 
 
 def test_installs_a_valid_profile_when_unconfigured():
-    """No profile variable and Fast DDS: a parseable XML with the 50 ms heartbeat."""
+    """No profile variable and Fast DDS: a parseable XML with the 10 ms heartbeat."""
     environ = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
     path = install_writer_profile(environ)
     try:
@@ -17,7 +17,7 @@ def test_installs_a_valid_profile_when_unconfigured():
         assert writer.get('is_default_profile') == 'true'
         period = writer.find(f'{namespace}times/{namespace}heartbeatPeriod')
         assert int(period.find(f'{namespace}sec').text) == 0
-        assert int(period.find(f'{namespace}nanosec').text) == HEARTBEAT_PERIOD_NS == 50_000_000
+        assert int(period.find(f'{namespace}nanosec').text) == HEARTBEAT_PERIOD_NS == 10_000_000
     finally:
         os.unlink(path)
 

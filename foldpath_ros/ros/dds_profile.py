@@ -1,11 +1,14 @@
 """
-A Fast DDS writer profile for the planner: 50 ms heartbeats instead of Fast DDS' 3 s.
+A Fast DDS writer profile for the planner: 10 ms heartbeats instead of Fast DDS' 3 s.
 
 The planner publishes large reliable messages (a path slot is tens to hundreds of KB). When
 the middleware loses a fragment (a busy receiver's socket buffer), a reliable writer repairs
 it only after its next heartbeat: with Fast DDS' default 3 s period, measured on this
-machine, one plan in three reached a subscriber 2.5-3 s late. With a 50 ms period the same
-bench shows no such tail (``bench/bench_node.py``).
+machine, one plan in three reached a subscriber 2.5-3 s late. With a 50 ms period that tail
+was gone, but the last output of a plan still arrived ~80 ms (median) after the first; at
+10 ms that spread is ~30 ms and the end-to-end p50 of ``bench/bench_node.py`` fell from 279
+to 194 ms (windows part, 15 paths). The node's CPU in the 10 s after a plan (its reader gone)
+was 0.4 % of a core at 50 ms and 0.5 % at 10 ms.
 
 :func:`install_writer_profile` must run before ``rclpy.init``. It does nothing when the user
 configured Fast DDS (``FASTRTPS_DEFAULT_PROFILES_FILE`` / ``FASTDDS_DEFAULT_PROFILES_FILE``)
@@ -15,7 +18,7 @@ and points ``FASTRTPS_DEFAULT_PROFILES_FILE`` at it (environment of this process
 import os
 import tempfile
 
-HEARTBEAT_PERIOD_NS = 50_000_000
+HEARTBEAT_PERIOD_NS = 10_000_000
 
 PROFILE = f"""<?xml version="1.0" encoding="UTF-8"?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
