@@ -22,6 +22,7 @@ import os
 import signal
 import threading
 
+from foldpath_ros.data.sampling import arc_length
 import numpy as np
 
 # Automatic worker count: one per CPU core, at most this many.
@@ -85,17 +86,13 @@ def retime_all(paths, limits, workers=1):
     pool = _pool(workers)
     try:
         # Longest first: the pool's tail is then a short path, not a long one.
-        order = sorted(range(len(paths)), key=lambda i: -_length(paths[i]))
+        order = sorted(range(len(paths)), key=lambda i: -arc_length(paths[i][:, :3])[-1])
         futures = {i: pool.submit(_retime_one, paths[i], limits) for i in order}
         return [futures[i].result() for i in range(len(paths))]
     except (BrokenProcessPool, RuntimeError, OSError):
         # A worker died or the pool cannot start: this plan in-process, a new pool next time.
         _discard(workers, pool)
         return [_retime_one(path, limits) for path in paths]
-
-
-def _length(path):
-    return float(np.linalg.norm(np.diff(path[:, :3], axis=0), axis=1).sum())
 
 
 def warm_up(workers):

@@ -29,6 +29,7 @@ straight segments are unchanged.
 
 import math
 
+from foldpath_ros.data.sampling import arc_length, resample_path, unit_directions
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
@@ -38,21 +39,6 @@ GRID_FRACTION = 0.25
 MAX_GRID = 20_000
 # Gaussian support, in standard deviations.
 TRUNCATE = 4.0
-# Directions whose filtered norm falls below this (opposite directions averaged away) keep
-# their unfiltered value.
-MIN_DIRECTION_NORM = 1e-3
-
-
-def _arc_length(positions):
-    """Return the cumulative arc length ``(T,)`` of a polyline ``(T, 3)``."""
-    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)  # (T-1,)
-    return np.concatenate([[0.0], np.cumsum(steps)])
-
-
-def _resample(values, arc, grid):
-    """Linearly interpolate ``values`` ``(T, D)`` given at ``arc`` ``(T,)`` onto ``grid``."""
-    return np.stack([np.interp(grid, arc, values[:, k]) for k in range(values.shape[1])],
-                    axis=1)  # (G, D)
 
 
 def check_sigma(sigma):
@@ -79,20 +65,14 @@ def smooth_path(path, sigma):
         raise ValueError(f'a path must be (T, 6) with T >= 2, got shape {path.shape}')
     if not np.all(np.isfinite(path)):
         raise ValueError('a path must be finite')
-    arc = _arc_length(path[:, :3])
+    arc = arc_length(path[:, :3])  # (T,)
     length = float(arc[-1])
     if sigma == 0.0 or length <= 0.0:
         return path.copy()
-    original = path
-    # Drop repeated poses (zero-length steps) so the arc length is strictly increasing.
-    keep = np.concatenate([[True], np.diff(arc) > 1e-12])
-    path, arc = path[keep], arc[keep]
     spacing = max(GRID_FRACTION * sigma, length / (MAX_GRID - 1))
     count = max(int(math.ceil(length / spacing)) + 1, 2)
-    grid = np.linspace(0.0, length, count)  # (G,)
-    values = _resample(path, arc, grid)  # (G, 6)
-    step = length / (count - 1)
-    width = sigma / step  # sigma in grid samples
+    values = resample_path(path, np.linspace(-1.0, 1.0, count))  # (G, 6) uniform in arc length
+    width = sigma / (length / (count - 1))  # sigma in grid samples
     pad = min(int(math.ceil(TRUNCATE * width)) + 1, count - 1)
     # Point reflection about each end: keeps the end poses and the end tangents.
     head = 2.0 * values[0] - values[pad:0:-1]  # (pad, 6)
@@ -100,28 +80,11 @@ def smooth_path(path, sigma):
     extended = np.concatenate([head, values, tail])  # (G + 2 pad, 6)
     filtered = gaussian_filter1d(extended, width, axis=0, mode='nearest',
                                  truncate=TRUNCATE)[pad:pad + count]  # (G, 6)
-    # Unit directions; where they averaged away, the nearest input pose's direction.
-    nearest = np.clip(np.searchsorted(arc, grid), 0, len(arc) - 1)  # (G,)
-    filtered[:, 3:] = _unit_or(filtered[:, 3:], path[nearest, 3:])
+    # Unit directions; where opposite ones averaged away, the unfiltered grid direction.
+    filtered[:, 3:] = unit_directions(filtered[:, 3:], values[:, 3:])
     # Back to T poses, at the input poses' arc-length fractions along the filtered curve (a
     # sparse path keeps its vertices where they were: its corners stay corners).
-    smooth_arc = _arc_length(filtered[:, :3])
-    samples = _arc_length(original[:, :3]) / length * smooth_arc[-1]  # (T,)
-    out = _resample(filtered, smooth_arc, samples)  # (T, 6)
-    nearest = np.clip(np.searchsorted(smooth_arc, samples), 0, count - 1)  # (T,)
-    out[:, 3:] = _unit_or(out[:, 3:], filtered[nearest, 3:])
-    return out
-
-
-def _unit_or(vectors, fallback):
-    """Return ``vectors`` (N, 3) normalised; rows of norm < MIN_DIRECTION_NORM: ``fallback``."""
-    norms = np.linalg.norm(vectors, axis=1, keepdims=True)  # (N, 1)
-    collapsed = norms[:, 0] < MIN_DIRECTION_NORM
-    out = vectors / np.maximum(norms, MIN_DIRECTION_NORM)
-    if collapsed.any():
-        out[collapsed] = fallback[collapsed] / np.linalg.norm(fallback[collapsed], axis=1,
-                                                              keepdims=True)
-    return out
+    return resample_path(filtered, 2.0 * arc / length - 1.0)  # (T, 6)
 
 
 __all__ = ['smooth_path', 'check_sigma']

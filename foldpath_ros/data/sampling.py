@@ -38,7 +38,7 @@ def resample_path(path, s):
     total = cumulative[-1]
     if len(path) == 1 or total <= 0.0:
         out = np.repeat(path[:1], len(s), axis=0)
-        out[:, 3:] = _unit(out[:, 3:], path[:1, 3:])
+        out[:, 3:] = unit_directions(out[:, 3:], path[:1, 3:])
         return out
     target = (s + 1.0) * 0.5 * total  # (T,)
     upper = np.clip(np.searchsorted(cumulative, target, side='right'), 1, len(path) - 1)
@@ -48,11 +48,12 @@ def resample_path(path, s):
     w = np.clip(w, 0.0, 1.0)[:, None]  # (T, 1)
     out = (1.0 - w) * path[lower] + w * path[upper]  # (T, 6)
     nearer = np.where(w < 0.5, path[lower, 3:], path[upper, 3:]) if len(s) else path[:0, 3:]
-    out[:, 3:] = _unit(out[:, 3:], nearer)
+    out[:, 3:] = unit_directions(out[:, 3:], nearer)
     return out
 
 
-def _unit(vectors, fallback):
+def unit_directions(vectors, fallback):
+    """Return ``vectors`` (N, 3) normalised; rows of (near) zero norm take ``fallback``'s."""
     norm = np.linalg.norm(vectors, axis=1, keepdims=True)
     fb = np.asarray(fallback, dtype=np.float64)
     fb = fb / np.maximum(np.linalg.norm(fb, axis=1, keepdims=True), 1e-12)
