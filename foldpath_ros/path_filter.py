@@ -41,13 +41,14 @@ MAX_GRID = 20_000
 TRUNCATE = 4.0
 
 
-def check_sigma(sigma):
-    """Return ``sigma`` as a float after checking it is a finite number >= 0 (metres)."""
+def check_sigma(sigma, name='path smoothing', maximum=math.inf):
+    """Return ``sigma`` as a float after checking it is a finite number in [0, maximum] m."""
     if isinstance(sigma, bool) or not isinstance(sigma, (int, float, np.integer, np.floating)):
-        raise ValueError(f'path smoothing must be a number of metres, got {sigma!r}')
+        raise ValueError(f'{name} must be a number of metres, got {sigma!r}')
     sigma = float(sigma)
-    if not math.isfinite(sigma) or sigma < 0:
-        raise ValueError(f'path smoothing must be finite and >= 0 m, got {sigma!r}')
+    if not math.isfinite(sigma) or not 0.0 <= sigma <= maximum:
+        bound = f'in [0, {maximum:g}] m' if math.isfinite(maximum) else '>= 0 m'
+        raise ValueError(f'{name} must be finite and {bound}, got {sigma!r}')
     return sigma
 
 

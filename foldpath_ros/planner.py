@@ -148,10 +148,9 @@ class PlannerSettings:
             raise ValueError(f'home must be 3 finite coordinates, got {self.home!r}')
         object.__setattr__(self, 'home', home)
         _check_int('max_fps_input', self.max_fps_input, 1)
-        smoothing = self.path_smoothing
-        if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float)) or not (
-                math.isfinite(smoothing) and 0.0 <= smoothing <= 1.0):
-            raise ValueError(f'path_smoothing must be a number in [0, 1] m, got {smoothing!r}')
+        from foldpath_ros.path_filter import check_sigma
+
+        check_sigma(self.path_smoothing, 'path_smoothing', maximum=1.0)
         _check_int('retime_workers', self.retime_workers, 0, 64)
 
     def retime_limits(self):

@@ -30,7 +30,7 @@ from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
 from foldpath_ros.metrics.predictions import read_prediction
-from foldpath_ros.path_filter import smooth_path
+from foldpath_ros.path_filter import check_sigma, smooth_path
 import numpy as np
 
 
@@ -71,8 +71,6 @@ class ScoreOptions:
                 raise ValueError(f'{name} must be a positive number, got {value!r}')
         if not 0 < self.theta_deg < 180:
             raise ValueError(f'theta_deg must be in (0, 180), got {self.theta_deg}')
-        from foldpath_ros.path_filter import check_sigma
-
         check_sigma(self.path_smoothing)
         for name in ('workers', 'max_samples', 'coverage_samples', 'keep_samples'):
             value = getattr(self, name)
