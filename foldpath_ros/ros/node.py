@@ -122,7 +122,7 @@ class PlannerNode(Node):
         self._stopping = False
         self._latest = None  # (points, header, decode_ms) of the newest valid cloud
         self._live_slots = 0
-        self._path_publishers, self._trajectory_publishers, self._spray_publishers = [], [], []
+        self._slot_publishers = []  # per slot: (Path, trajectory, spray signal) publishers
         self._stats = {'received': 0, 'dropped': 0, 'rejected': 0, 'planned': 0,
                        'plan_failures': 0}
         self._rejections = {}
@@ -402,17 +402,14 @@ class PlannerNode(Node):
         return _Result(True, message)
 
     def _publishers_for(self, slot):
-        while len(self._path_publishers) <= slot:
-            name = f'path_{len(self._path_publishers):02d}'
-            self._path_publishers.append(
-                self.create_publisher(PathMessage, f'paths/{name}', self._latched))
-            self._trajectory_publishers.append(
+        while len(self._slot_publishers) <= slot:
+            name = f'path_{len(self._slot_publishers):02d}'
+            self._slot_publishers.append((
+                self.create_publisher(PathMessage, f'paths/{name}', self._latched),
                 self.create_publisher(MultiDOFJointTrajectory, f'trajectories/{name}',
-                                      self._latched))
-            self._spray_publishers.append(
-                self.create_publisher(JointTrajectory, f'spray/{name}', self._latched))
-        return (self._path_publishers[slot], self._trajectory_publishers[slot],
-                self._spray_publishers[slot])
+                                      self._latched),
+                self.create_publisher(JointTrajectory, f'spray/{name}', self._latched)))
+        return self._slot_publishers[slot]
 
     def _publish(self, bundle, header):
         """Publish one plan's messages together; clear slots the previous plan used."""
