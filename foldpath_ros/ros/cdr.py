@@ -60,33 +60,31 @@ class _Sequence:
         sizes = np.where(residues == 0, layouts[0][1], layouts[4][1])  # (K,) bytes
         starts = start + np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         self.end = start + int(sizes.sum())
-        self.groups = []  # (element indices, absolute field offsets per item, stride)
+        # Residues are 0 or 4 and periodic with period 1 or 2 after at most one element, so
+        # the elements of each residue are evenly spaced: each group is written through one
+        # strided view of the buffer.
+        self.groups = []  # (element indices, first data offset per item, stride bytes)
         for residue, (offsets, _) in layouts.items():
             index = np.flatnonzero(residues == residue)
             if len(index):
-                # Evenly spaced elements (the usual case: one residue) are written through a
-                # strided view; otherwise byte by byte with fancy indexing.
                 gaps = np.diff(starts[index])
-                stride = int(gaps[0]) if len(gaps) and (gaps == gaps[0]).all() else None
-                if len(index) == 1:
-                    stride = 1
-                self.groups.append((index, [starts[index] + o for o in offsets], stride))
+                if len(gaps) and not (gaps == gaps[0]).all():
+                    raise AssertionError('CDR sequence elements of one residue are unevenly '
+                                         'spaced')  # cannot happen (see above)
+                stride = int(gaps[0]) if len(gaps) else 1
+                self.groups.append((index, [int(starts[index[0]]) + o for o in offsets],
+                                    stride))
 
     def write(self, buffer, values):
         """Scatter ``values[i]`` ((K, size) uint8 or bytes for all) into ``buffer`` (uint8)."""
-        for index, field_offsets, stride in self.groups:
-            for (kind, size), offsets, value in zip(self.items, field_offsets, values):
+        for index, first_offsets, stride in self.groups:
+            for (kind, size), first, value in zip(self.items, first_offsets, values):
                 row = (np.frombuffer(value, np.uint8) if isinstance(value, bytes)
                        else value if len(index) == len(value) else value[index])
-                if stride is not None:
-                    first = int(offsets[0]) + 4
-                    view = np.lib.stride_tricks.as_strided(
-                        buffer[first:], shape=(len(index), size), strides=(stride, 1),
-                        writeable=True)  # (k, size) over the buffer
-                    view[...] = row
-                else:
-                    columns = offsets[:, None] + 4 + np.arange(size)  # (k, size) positions
-                    buffer[columns] = row
+                view = np.lib.stride_tricks.as_strided(
+                    buffer[first + 4:], shape=(len(index), size), strides=(stride, 1),
+                    writeable=True)  # (k, size) over the buffer, after the encapsulation
+                view[...] = row
 
 
 def _stamp_bytes(sec, nanosec):
