@@ -300,6 +300,10 @@ class Planner:
         self.metadata = dict(metadata or {})
         self.source = source
         self.settings = settings if settings is not None else PlannerSettings()
+        # A checkpoint trained in the canonical yaw (foldpath_ros.data.canonical) sees every
+        # cloud turned into it, and its paths are turned back.
+        train_config = self.metadata.get('train_config') or {}
+        self.canonical_pose = bool(train_config.get('canonical_pose', False))
 
     @classmethod
     def from_checkpoint(cls, path, device='cpu', settings=None):
@@ -386,6 +390,7 @@ class Planner:
         """
         import torch
 
+        from foldpath_ros.data.canonical import canonical_rotation, from_canonical
         from foldpath_ros.model.pointnet2 import farthest_point_sample
         from foldpath_ros.ordering import estimate_cell_time, order_paths
         from foldpath_ros.parallel import retime_all
@@ -406,7 +411,9 @@ class Planner:
             cloud = cloud[keep]
         centre = cloud.mean(axis=0)  # (3,)
         scale = self.normalization_scale
-        normalised = ((cloud - centre) / scale).astype(np.float32)  # (M, 3)
+        normalised = (cloud - centre) / scale  # (M, 3)
+        rotation = canonical_rotation(normalised) if self.canonical_pose else np.eye(3)
+        normalised = (normalised @ rotation.T).astype(np.float32)  # network frame
         clock.lap('normalise')
 
         with torch.inference_mode():
@@ -426,7 +433,7 @@ class Planner:
         keep = keep[np.argsort(-confidences[keep], kind='stable')][:settings.max_paths]
         candidates = []
         for query in keep:
-            path = poses[query].astype(np.float64)  # (T, 6) normalised
+            path = from_canonical(poses[query].astype(np.float64), rotation)  # (T, 6) normalised
             positions = path[:, :3] * scale + centre  # (T, 3) metres
             directions = path[:, 3:]
             norms = np.linalg.norm(directions, axis=1, keepdims=True)
@@ -490,5 +497,7 @@ class Planner:
             num_finite_points=num_finite,
             centre=centre,
             scale=scale,
-            extras={'unretimed_paths': unretimed} if unretimed else {},
+            extras=dict({'unretimed_paths': unretimed} if unretimed else {},
+                        canonical_yaw_deg=float(np.degrees(np.arctan2(rotation[1, 0],
+                                                                      rotation[0, 0])))),
         )

@@ -35,8 +35,13 @@ TINY_MODEL = {
 TINY_SCALE = 0.5
 
 
-def write_tiny_checkpoint(folder, name='tiny', seed=0, scale=TINY_SCALE):
-    """Write ``folder/name.safetensors`` + ``.json`` (seeded random init); return the path."""
+def write_tiny_checkpoint(folder, name='tiny', seed=0, scale=TINY_SCALE, train_config=None):
+    """
+    Write ``folder/name.safetensors`` + ``.json`` (seeded random init); return the path.
+
+    ``train_config`` (a dict) is stored as the metadata's ``train_config``, as a training run
+    stores its settings (``{'canonical_pose': True}`` makes a canonical-yaw model).
+    """
     import torch
 
     from foldpath_ros.model.checkpoint import save_checkpoint
@@ -45,8 +50,11 @@ def write_tiny_checkpoint(folder, name='tiny', seed=0, scale=TINY_SCALE):
 
     torch.manual_seed(seed)
     model = build_model(model_config_from_dict(TINY_MODEL))
+    metadata = {'purpose': 'tests', 'seed': seed}
+    if train_config is not None:
+        metadata['train_config'] = dict(train_config)
     path = save_checkpoint(Path(folder) / name, model, normalization_scale=scale,
-                           categories=['cuboids'], metadata={'purpose': 'tests', 'seed': seed})
+                           categories=['cuboids'], metadata=metadata)
     return Path(path)
 
 

@@ -335,3 +335,25 @@ def test_init_warm_starts_from_a_checkpoint(tmp_path, capsys):
                  str(tmp_path / 'z'), '--init', str(tmp_path / 'missing.safetensors')]
                 + common) == 1
     assert 'missing' in capsys.readouterr().err
+
+
+def test_canonical_pose_turns_training_and_heldout_items(tmp_path):
+    """With train.canonical_pose every sample and held-out part is seen in the canonical yaw."""
+    from foldpath_ros.data.canonical import canonical_yaw, rotate_poses, rotation_z
+
+    item = make_item('shelves', 11, 512, 1.0, centre='surface')
+    turned = dict(item, name='turned')
+    turn = rotation_z(2.0)
+    turned['points'] = rotate_poses(item['points'], turn)
+    turned['paths'] = [rotate_poses(p, turn) for p in item['paths']]
+    run = trainer(tmp_path / 'canon', [turned, turned], heldout=[turned], canonical_pose=True,
+                  augment=NO_AUGMENT)
+    for prepared in (run._prepare([turned], step=0, augment=True)[0], run.heldout_items[0]):
+        assert abs(canonical_yaw(prepared['points'])) < 1e-6
+        np.testing.assert_allclose(prepared['points'], item['points'], atol=1e-5)
+        np.testing.assert_allclose(prepared['paths'][0], item['paths'][0], atol=1e-5)
+    plain = trainer(tmp_path / 'plain', [turned, turned], heldout=[turned], augment=NO_AUGMENT)
+    np.testing.assert_allclose(plain._prepare([turned], step=0, augment=True)[0]['points'],
+                               turned['points'])
+    with pytest.raises(ValueError, match='canonical_pose'):
+        TrainConfig(canonical_pose='yes')

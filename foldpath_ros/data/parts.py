@@ -272,6 +272,9 @@ def horizontal_panel(name, lower, upper, up, overshoot=(True, True)):
 
 def _cuboid(rng):
     size = rng.uniform(0.2, 1.5, size=3)
+    # Built in the canonical pose (foldpath_ros.data.canonical): the longer horizontal side
+    # along x. A part at another yaw is turned into this pose before the network sees it.
+    size[:2] = np.sort(size[:2])[::-1]
     lower = np.array([-size[0] / 2, -size[1] / 2, 0.0])
     upper = lower + size
     mesh = boxes_mesh([(lower, upper)])
@@ -336,6 +339,9 @@ def _shelf(rng):
     width = rng.uniform(0.4, 1.2)
     height = rng.uniform(0.5, 2.0)
     depth = rng.uniform(0.25, 0.5)
+    # Canonical pose: the width (x) clearly the longer horizontal side, outside the square
+    # tie of foldpath_ros.data.canonical, so the open front always faces -y.
+    width = max(width, depth / 0.9)
     board = rng.uniform(0.018, 0.025)
     back = rng.uniform(0.006, 0.012)
     x0 = -width / 2

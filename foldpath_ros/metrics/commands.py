@@ -205,6 +205,7 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     """
     import torch
 
+    from foldpath_ros.data.canonical import from_canonical, to_canonical
     from foldpath_ros.data.normalize import Normalization
     from foldpath_ros.data.paintnet import collate_samples, PaintNetDataset
     from foldpath_ros.metrics.predictions import write_prediction
@@ -214,7 +215,9 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     config = loaded.config
     s = torch.linspace(-1.0, 1.0, config.test_waypoints, device=device)  # (T,)
     # centre the clouds as the model was trained (train.centre in its metadata)
-    centre = (loaded.metadata.get('train_config') or {}).get('centre', 'vertices')
+    train_config = loaded.metadata.get('train_config') or {}
+    centre = train_config.get('centre', 'vertices')
+    canonical = bool(train_config.get('canonical_pose', False))
     count = 0
     for category in categories:
         dataset = PaintNetDataset(data, [category], split=split,
@@ -224,14 +227,20 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
         batches = [indices[i:i + batch_size] for i in range(0, len(indices), batch_size)]
         wrap = progress or (lambda iterable, **_: iterable)
         for batch_indices in wrap(batches, desc=f'{category}: predicting', unit='batch'):
-            batch = collate_samples([dataset[i] for i in batch_indices])
+            items = [dataset[i] for i in batch_indices]
+            if canonical:  # run the network in the canonical yaw, as it was trained
+                items = [to_canonical(item) for item in items]
+            batch = collate_samples(items)
             with torch.no_grad():
                 poses, confidences = loaded.model(batch['points'].to(device), s)
             poses = poses.double().cpu().numpy()  # (B, N, T, 6) normalised
             confidences = confidences.double().cpu().numpy()  # (B, N)
             for b, name in enumerate(batch['name']):
                 norm = Normalization(batch['centre'][b], batch['scale'][b])
-                paths = [norm.to_metres(path) for path in poses[b]]  # N x (T, 6) metres
+                sample_poses = poses[b]  # (N, T, 6) normalised, network frame
+                if canonical:
+                    sample_poses = from_canonical(sample_poses, items[b]['rotation'])
+                paths = [norm.to_metres(path) for path in sample_poses]  # N x (T, 6) metres
                 write_prediction(out, category, name, paths, confidences[b])
                 count += 1
     return count

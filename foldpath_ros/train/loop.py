@@ -32,6 +32,7 @@ import time
 import warnings
 import zlib
 
+from foldpath_ros.data.canonical import to_canonical
 import numpy as np
 import torch
 
@@ -108,6 +109,10 @@ class TrainConfig:
     # planner's run-time centring on the scanned cloud's mean estimates; they differ by a few
     # cm on windows and shelves). Stored in the checkpoint metadata with the rest.
     centre: str = 'vertices'
+    # Turn every sample (after augmentation) and every held-out part into the canonical yaw
+    # computed from its cloud (foldpath_ros.data.canonical); evaluation and the planner do the
+    # same for a checkpoint trained so. False for runs and checkpoints made before it existed.
+    canonical_pose: bool = False
 
     def __post_init__(self):
         """Validate every field; errors name the ``train.<field>``."""
@@ -155,6 +160,9 @@ class TrainConfig:
         if self.confidence_target not in CONFIDENCE_TARGETS:
             raise ValueError(f'train.confidence_target must be one of {CONFIDENCE_TARGETS}, '
                              f'got {self.confidence_target!r}')
+        if not isinstance(self.canonical_pose, bool):
+            raise ValueError(f'train.canonical_pose must be true or false, got '
+                             f'{self.canonical_pose!r}')
         LossWeights(self.points_weight, self.confidence_weight)  # validates
         if not self.categories:
             raise ValueError('train.categories must not be empty')
@@ -483,7 +491,8 @@ class Trainer:
         self.config = config
         self.out_dir = Path(out_dir)
         self.train_data = train_data
-        self.heldout_items = list(heldout_items)
+        self.heldout_items = [to_canonical(item) if config.canonical_pose else item
+                              for item in heldout_items]
         self.normalization_scale = float(normalization_scale)
         self.categories = list(categories)
         self.dist = dist_info or Distributed()
@@ -666,6 +675,8 @@ class Trainer:
                                   np.random.default_rng([self.config.seed, step,
                                                          zlib.crc32(str(item['name']).encode())]))
                      for item in items]
+        if self.config.canonical_pose:
+            items = [to_canonical(item) for item in items]
         return items
 
     def _losses(self, items, s, normalizer=None):
