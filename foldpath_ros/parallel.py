@@ -15,18 +15,24 @@ breaks (a worker killed), that plan is retimed in this process and the pool is r
 the next call: a broken pool never loses a plan.
 """
 
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, replace
 import multiprocessing
 import os
 import signal
 import threading
+import time
 
 from foldpath_ros.data.sampling import arc_length
 import numpy as np
 
 # Automatic worker count: one per CPU core, at most this many.
 MAX_AUTO_WORKERS = 4
+# A relaxed retry accepts this many times the deviation bound.
+RELAX_DEVIATION = 2.0
+# How often (s) the waiting side checks the plan budget and cancellation.
+POLL_PERIOD = 0.05
 
 _POOLS = {}
 _LOCK = threading.Lock()
@@ -63,14 +69,71 @@ def _discard(workers, pool):
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _retime_one(path, limits):
-    """Return ``(trajectory, None)`` or ``(None, reason)`` for one path (runs in a worker)."""
+class _OverBudget(Exception):
+    """Raised in a worker by SIGALRM when one path's retiming exceeds its budget."""
+
+
+def _on_alarm(signum, frame):
+    raise _OverBudget()
+
+
+@dataclass
+class Outcome:
+    """The retiming of one path: its trajectory or why there is none, and what was relaxed."""
+
+    # The retimed trajectory, or None.
+    trajectory: object
+    # Why there is no trajectory (None when there is one).
+    reason: str
+    # The poses the trajectory follows: the input path, or its relaxed version.
+    path: np.ndarray
+    # What was relaxed to retime it ('' when the path retimed as it came).
+    relaxed: str = ''
+
+
+def _relaxations(path, limits, relax_sigma):
+    """Yield ``(path, limits, note)``: the path as given, then a smoother, looser version."""
+    yield path, limits, ''
+    if relax_sigma > 0:
+        from foldpath_ros.path_filter import smooth_path
+
+        looser = replace(limits, max_deviation=RELAX_DEVIATION * limits.max_deviation)
+        yield (smooth_path(path, relax_sigma), looser,
+               f'smoothed {1e3 * relax_sigma:.0f} mm and max_deviation '
+               f'{1e3 * looser.max_deviation:.0f} mm')
+
+
+def _retime_one(path, limits, budget=0.0, relax_sigma=0.0):
+    """
+    Return an :class:`Outcome` for one path (runs in a worker, or in-process).
+
+    A path the retimer refuses is tried once more smoothed and with a looser deviation bound
+    (``relax_sigma`` > 0). ``budget`` > 0 (s) bounds the whole attempt with SIGALRM, which
+    only works in a process's main thread: callers in other threads pass 0.
+    """
     from foldpath_ros.retime import retime_path
 
+    reasons = []
+    if budget > 0:
+        previous = signal.signal(signal.SIGALRM, _on_alarm)
+        signal.setitimer(signal.ITIMER_REAL, budget)
     try:
-        return retime_path(path, limits), None
-    except ValueError as error:  # RetimeError is a ValueError too
-        return None, str(error)
+        for attempt, attempt_limits, note in _relaxations(path, limits, relax_sigma):
+            try:
+                return Outcome(retime_path(attempt, attempt_limits), None, attempt, note)
+            except ValueError as error:  # RetimeError is a ValueError too
+                reasons.append(str(error) if not note else f'relaxed ({note}): {error}')
+    except _OverBudget:
+        reasons.append(f'retiming took more than {budget:g} s (retime_path_budget)')
+    finally:
+        if budget > 0:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, previous)
+    return Outcome(None, '; '.join(reasons), path)
+
+
+def _legacy(outcome):
+    return outcome.trajectory, outcome.reason
 
 
 def retime_all(paths, limits, workers=1):
@@ -80,19 +143,66 @@ def retime_all(paths, limits, workers=1):
     Returns a list, in input order, of ``(trajectory, None)`` or ``(None, reason)`` where the
     path cannot be retimed. ``workers`` <= 1, or fewer than two paths: in this process.
     """
+    return [_legacy(outcome) for outcome in retime_many(paths, limits, workers)]
+
+
+def retime_many(paths, limits, workers=1, path_budget=0.0, plan_budget=0.0, relax_sigma=0.0,
+                cancelled=None):
+    """
+    Retime ``paths`` (each ``(T, 6)``) with ``limits``; return an :class:`Outcome` per path.
+
+    ``path_budget`` (s, 0: none) cuts one path's retiming; it needs a worker process, so with
+    a budget even ``workers`` = 1 retimes in one (spawned once, shared). ``plan_budget`` (s, 0:
+    none) cuts the paths not finished when it runs out (a running one keeps its worker busy
+    until its own budget ends). ``relax_sigma`` (m, 0: never) retries a refused path smoothed
+    by that much with a looser deviation bound. ``cancelled()`` returning True stops waiting
+    (the unfinished paths come back with reason 'cancelled').
+    """
     paths = [np.asarray(path, dtype=np.float64) for path in paths]
-    if workers <= 1 or len(paths) < 2:
-        return [_retime_one(path, limits) for path in paths]
+    started = time.monotonic()
+    if (workers <= 1 and path_budget <= 0) or not paths:
+        outcomes = []
+        for path in paths:
+            if plan_budget > 0 and time.monotonic() - started > plan_budget:
+                outcomes.append(Outcome(None, _over_plan(plan_budget), path))
+            elif cancelled is not None and cancelled():
+                outcomes.append(Outcome(None, 'cancelled', path))
+            else:
+                outcomes.append(_retime_one(path, limits, 0.0, relax_sigma))
+        return outcomes
+    workers = max(1, workers)
     pool = _pool(workers)
     try:
         # Longest first: the pool's tail is then a short path, not a long one.
         order = sorted(range(len(paths)), key=lambda i: -arc_length(paths[i][:, :3])[-1])
-        futures = {i: pool.submit(_retime_one, paths[i], limits) for i in order}
-        return [futures[i].result() for i in range(len(paths))]
+        futures = {i: pool.submit(_retime_one, paths[i], limits, path_budget, relax_sigma)
+                   for i in order}
+        outcomes = {}
+        pending = set(futures.values())
+        while pending:
+            done, pending = wait(pending, timeout=POLL_PERIOD, return_when=FIRST_COMPLETED)
+            late = plan_budget > 0 and time.monotonic() - started > plan_budget
+            stop = cancelled is not None and cancelled()
+            if (late or stop) and pending:
+                for future in pending:
+                    future.cancel()
+                break
+        for i, future in futures.items():
+            if future.done() and not future.cancelled():
+                outcomes[i] = future.result()
+            else:
+                reason = 'cancelled' if cancelled is not None and cancelled() else (
+                    _over_plan(plan_budget))
+                outcomes[i] = Outcome(None, reason, paths[i])
+        return [outcomes[i] for i in range(len(paths))]
     except (BrokenProcessPool, RuntimeError, OSError):
         # A worker died or the pool cannot start: this plan in-process, a new pool next time.
         _discard(workers, pool)
-        return [_retime_one(path, limits) for path in paths]
+        return [_retime_one(path, limits, 0.0, relax_sigma) for path in paths]
+
+
+def _over_plan(plan_budget):
+    return f'not retimed within {plan_budget:g} s (retime_plan_budget)'
 
 
 def warm_up(workers):
@@ -107,13 +217,22 @@ def warm_up(workers):
     retime_all([line] * workers, RetimeLimits(), workers)
 
 
-def shutdown():
-    """Shut every pool down (they also stop at interpreter exit)."""
+def shutdown(terminate=False):
+    """
+    Shut every pool down (they also stop at interpreter exit).
+
+    ``terminate``: end the worker processes at once instead of letting a running retime
+    finish (the node's shutdown; nothing waits for their results any more).
+    """
     with _LOCK:
         pools = list(_POOLS.values())
         _POOLS.clear()
     for pool in pools:
+        if terminate:
+            # ProcessPoolExecutor has no public way to stop a running task before 3.14.
+            for process in list((getattr(pool, '_processes', None) or {}).values()):
+                process.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-__all__ = ['auto_workers', 'retime_all', 'warm_up', 'shutdown']
+__all__ = ['Outcome', 'auto_workers', 'retime_all', 'retime_many', 'warm_up', 'shutdown']

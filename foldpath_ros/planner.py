@@ -24,17 +24,19 @@ The planner core: a point cloud in metres in, ordered and retimed spray paths ou
 Nothing here imports ROS; the node in ``foldpath_ros.ros.node`` is a thin adapter.
 Bad input raises :class:`PlanInputError` (a ``ValueError``) saying what is wrong.
 """
-from dataclasses import dataclass, field, fields, replace
-import math
+from dataclasses import dataclass, field
 from pathlib import Path
 import time
 import uuid
 
+from foldpath_ros.planner_settings import (_check_positive, NOZZLE_AXES,  # noqa: F401
+                                           PlannerSettings)
 import numpy as np
 
-NOZZLE_AXES = ('+x', '-x', '+y', '-y', '+z', '-z')
 #: File name of the model shipped in ``models/`` (installed to ``share/foldpath_ros/models``).
 SHIPPED_MODEL = 'foldpath_small.safetensors'
+#: Coordinates beyond this (m) are refused: no part in metres lies there.
+MAX_COORDINATE = 1e7
 
 
 def shipped_model_path():
@@ -58,125 +60,41 @@ def shipped_model_path():
     return str(candidates[0] / SHIPPED_MODEL)
 
 
+#: Model file formats people try that are not a foldpath_ros checkpoint.
+FOREIGN_MODEL_SUFFIXES = ('.pt', '.pth', '.ckpt', '.bin', '.onnx', '.pkl', '.pickle', '.h5',
+                          '.tar', '.zip', '.npz')
+
+
+def _check_model_files(path):
+    """Raise CheckpointError naming ``path`` when it cannot be a checkpoint on disk."""
+    from foldpath_ros.model.checkpoint import checkpoint_paths, CheckpointError
+
+    given = Path(path)
+    expected = 'a foldpath_ros checkpoint is X.safetensors with its config X.json beside it'
+    if given.suffix.lower() in FOREIGN_MODEL_SUFFIXES:
+        raise CheckpointError(f"{given}: '{given.suffix}' is not a supported model format "
+                              f'({expected}, as written by foldpath train)')
+    weights, config = checkpoint_paths(given)
+    if not weights.is_file():
+        also = '' if config.is_file() else f' (nor its config {config.name})'
+        raise CheckpointError(f'{given}: model weights {weights} not found{also}; {expected}')
+    if not config.is_file():
+        raise CheckpointError(f'{given}: the weights exist but their config {config} is '
+                              f'missing; {expected}')
+
+
 class PlanInputError(ValueError):
     """A cloud the planner refuses to plan (too few points, degenerate, wrong shape)."""
 
 
-def _check_positive(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-            math.isfinite(value) and value > 0):
-        raise ValueError(f'{name} must be a positive finite number, got {value!r}')
+class PlanCancelled(RuntimeError):
+    """The caller cancelled a plan while it ran (``Planner.plan``'s ``cancelled``)."""
 
 
-def _check_int(name, value, low, high=None):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low or (
-            high is not None and value > high):
-        bound = f'>= {low}' if high is None else f'in [{low}, {high}]'
-        raise ValueError(f'{name} must be an integer {bound}, got {value!r}')
-
-
-@dataclass(frozen=True)
-class PlannerSettings:
-    """Everything that changes a plan besides the checkpoint; validated on construction."""
-
-    # Paths whose confidence is below this are dropped (and their path head never runs).
-    confidence_threshold: float = 0.5
-    # At most this many paths per plan (highest confidence first).
-    max_paths: int = 40
-    # Waypoints T per path asked of the network; None: the checkpoint's test_waypoints.
-    num_waypoints: int = None
-    # Points P the cloud is farthest-point-sampled to; None: the checkpoint's num_points.
-    input_points: int = None
-    # Tool axis that points along the spray direction (used by the ROS messages).
-    nozzle_axis: str = '+z'
-    # Distance (m) from the deposition point back along the spray direction to the TCP.
-    tcp_standoff: float = 0.0
-    # Constant TCP speed (m/s) while spraying.
-    spray_speed: float = 0.3
-    # Cartesian acceleration limit (m/s^2) of the TCP.
-    max_acceleration: float = 2.0
-    # Cartesian jerk limit (m/s^3) of the TCP.
-    max_jerk: float = 20.0
-    # Angular velocity limit (rad/s) of the spray direction.
-    max_angular_velocity: float = 3.0
-    # Angular acceleration limit (rad/s^2) of the spray direction.
-    max_angular_acceleration: float = 30.0
-    # Sample period (s) of the retimed trajectories.
-    control_period: float = 0.01
-    # Mean gun speed (m/s) between paths, for the cell-time estimate.
-    travel_speed: float = 0.5
-    # Execution order starts from this point (m, the cloud's frame).
-    home: tuple = (0.0, 0.0, 0.0)
-    # Clouds whose points all lie within this radius (m) of their centroid are refused.
-    min_cloud_extent: float = 1e-3
-    # Clouds above this many points are thinned (seeded uniform subset) before FPS.
-    max_fps_input: int = 100_000
-    # Gaussian low-pass (m, standard deviation along the arc length) applied to each network
-    # path before ordering and retiming (foldpath_ros.path_filter); 0: the raw poses. 1.5 cm:
-    # expert cuboid paths filtered so keep 99 % of their paint coverage (94 % at 2 cm).
-    path_smoothing: float = 0.015
-    # Processes that retime a plan's paths in parallel; 0: one per CPU core (at most 4);
-    # 1: in the planning thread. The workers are started with ``spawn``, which imports the
-    # main module again: a script that plans with more than one worker must keep its
-    # top-level code under ``if __name__ == '__main__':`` (the node and the CLI do).
-    retime_workers: int = 1
-
-    def __post_init__(self):
-        """Validate every field; raise ValueError naming the field."""
-        threshold = self.confidence_threshold
-        if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not (
-                0.0 <= threshold <= 1.0):
-            raise ValueError(f'confidence_threshold must lie in [0, 1], got {threshold!r}')
-        _check_int('max_paths', self.max_paths, 1)
-        if self.num_waypoints is not None:
-            _check_int('num_waypoints', self.num_waypoints, 2, 10_000)
-        if self.input_points is not None:
-            _check_int('input_points', self.input_points, 1)
-        if self.nozzle_axis not in NOZZLE_AXES:
-            raise ValueError(f'nozzle_axis must be one of {NOZZLE_AXES}, '
-                             f'got {self.nozzle_axis!r}')
-        standoff = self.tcp_standoff
-        if isinstance(standoff, bool) or not isinstance(standoff, (int, float)) or not (
-                math.isfinite(standoff) and standoff >= 0):
-            raise ValueError(f'tcp_standoff must be a finite number >= 0 m, got {standoff!r}')
-        for name in ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
-                     'max_angular_acceleration', 'control_period', 'travel_speed',
-                     'min_cloud_extent'):
-            _check_positive(name, getattr(self, name))
-        home = tuple(float(value) for value in self.home)
-        if len(home) != 3 or not all(math.isfinite(value) for value in home):
-            raise ValueError(f'home must be 3 finite coordinates, got {self.home!r}')
-        object.__setattr__(self, 'home', home)
-        _check_int('max_fps_input', self.max_fps_input, 1)
-        from foldpath_ros.path_filter import check_sigma
-
-        check_sigma(self.path_smoothing, 'path_smoothing', maximum=1.0)
-        _check_int('retime_workers', self.retime_workers, 0, 64)
-
-    def retime_limits(self):
-        """Return the ``retime.RetimeLimits`` these settings describe."""
-        from foldpath_ros.retime import RetimeLimits
-
-        return RetimeLimits(
-            spray_speed=self.spray_speed, max_acceleration=self.max_acceleration,
-            max_jerk=self.max_jerk, max_angular_velocity=self.max_angular_velocity,
-            max_angular_acceleration=self.max_angular_acceleration,
-            control_period=self.control_period)
-
-    def workers(self):
-        """Return the number of retiming processes (``retime_workers``, 0 resolved)."""
-        from foldpath_ros.parallel import auto_workers
-
-        return self.retime_workers or auto_workers()
-
-    def replace(self, **changes):
-        """Return a validated copy with ``changes`` applied."""
-        return replace(self, **changes)
-
-    @classmethod
-    def field_names(cls):
-        """Return the names of the settings, in declaration order."""
-        return tuple(item.name for item in fields(cls))
+def cloud_extent(points):
+    """Return the largest distance (m) of ``points`` ``(M, 3)`` from their centroid."""
+    centroid = points.mean(axis=0)
+    return float(np.sqrt(((points - centroid) ** 2).sum(axis=1).max()))
 
 
 @dataclass
@@ -324,6 +242,7 @@ class Planner:
             raise ValueError(f"device must be 'cpu', 'cuda' or 'auto', got {device!r}")
         if device.startswith('cuda') and not torch.cuda.is_available():
             raise ValueError(f'device {device!r} requested but CUDA is not available')
+        _check_model_files(path)
         loaded = load_checkpoint(path, device=device)
         return cls(loaded.model, loaded.config, loaded.normalization_scale, device=device,
                    categories=loaded.categories, metadata=loaded.metadata, settings=settings,
@@ -373,36 +292,65 @@ class Planner:
             raise PlanInputError(
                 f'cloud has {len(points)} finite points of {total}; the model needs at least '
                 f'{needed} (input_points)')
-        centroid = points.mean(axis=0)
-        extent = float(np.sqrt(((points - centroid) ** 2).sum(axis=1).max()))
+        largest = max(float(points.max()), -float(points.min()))
+        if largest > MAX_COORDINATE:
+            raise PlanInputError(
+                f'cloud has a coordinate of {largest:.3g} m (beyond {MAX_COORDINATE:g} m): not '
+                'a part in metres')
+        extent = cloud_extent(points)
         if extent < settings.min_cloud_extent:
             raise PlanInputError(
                 f'cloud is degenerate: all {len(points)} points lie within {extent:.3g} m of '
                 f'their centroid (min_cloud_extent {settings.min_cloud_extent} m)')
+        if extent > settings.max_cloud_extent:
+            raise PlanInputError(
+                f'cloud spans {extent:.3g} m from its centroid (more than max_cloud_extent '
+                f'{settings.max_cloud_extent:g} m): not a part in metres')
         return points
 
-    def plan(self, points, settings=None, decode_ms=0.0, plan_id=None):
+    def size_warning(self, points, settings=None):
+        """
+        Return a units warning when the cloud's size is far from the training scale, or None.
+
+        ``points`` are prepared ``(M, 3)`` metres. The model saw parts whose points lie about
+        ``normalization_scale`` from their centroid; ``size_warning_factor`` times larger or
+        smaller is outside what it was trained on (a part in millimetres reads 1000x larger).
+        """
+        settings = self.resolved(settings)
+        extent = cloud_extent(points)
+        ratio = extent / self.normalization_scale
+        factor = settings.size_warning_factor
+        if 1.0 / factor <= ratio <= factor:
+            return None
+        hint = (' (is the cloud in millimetres? PointCloud2 coordinates are metres)'
+                if ratio > factor else ' (is the cloud in a larger unit than metres?)')
+        return (f'part size {extent:.3g} m (largest distance from its centroid) is {ratio:.3g}x '
+                f"the model's training scale {self.normalization_scale:.3g} m{hint}")
+
+    def plan(self, points, settings=None, decode_ms=0.0, plan_id=None, cancelled=None):
         """
         Plan spray paths for ``points`` ``(M, 3)`` metres; return a :class:`Plan`.
 
         ``settings`` overrides this planner's settings for this call. ``decode_ms`` (time the
         caller spent decoding the cloud) is added to the ``decode`` and ``total`` timings.
+        ``cancelled()`` returning True stops the retiming early (the node's shutdown):
+        :class:`PlanCancelled` is raised.
         """
         import torch
 
         from foldpath_ros.data.canonical import canonical_rotation, from_canonical
         from foldpath_ros.model.pointnet2 import farthest_point_sample
-        from foldpath_ros.ordering import estimate_cell_time, order_paths
-        from foldpath_ros.parallel import retime_all
+        from foldpath_ros.ordering import estimate_cell_time
         from foldpath_ros.path_filter import smooth_path
+        from foldpath_ros.plan_retime import order_and_retime, suppress_duplicates
 
         settings = self.resolved(settings)
-        limits = settings.retime_limits()
         workers = settings.workers()
         clock = _Clock()
         num_input = len(points) if hasattr(points, '__len__') else 0
         cloud = self.prepare_points(points, settings)
         num_finite = len(cloud)
+        size_warning = self.size_warning(cloud, settings)
         clock.lap('decode')
 
         if len(cloud) > settings.max_fps_input:
@@ -442,37 +390,20 @@ class Planner:
             candidates.append(smooth_path(candidate, settings.path_smoothing))
         clock.lap('smooth')
 
-        # Order, then retime each path in its execution direction. A path no trajectory fits
-        # (RetimeError / ValueError) is dropped and the rest re-ordered; retimes are cached.
-        live = list(range(len(candidates)))
-        retimed, unretimed = {}, []
-        order_ms = 0.0
-        while True:
-            started = time.perf_counter()
-            if live:
-                order = order_paths([candidates[i] for i in live], home=settings.home)
-                indices = np.array([live[i] for i in order.indices], dtype=np.int64)
-                flags = np.asarray(order.reversed, dtype=bool)
-                transit = float(order.transit_distance)
-            else:
-                indices, flags, transit = np.zeros(0, np.int64), np.zeros(0, bool), 0.0
-            order_ms += (time.perf_counter() - started) * 1e3
-            keys = [(int(index), bool(flip)) for index, flip in zip(indices, flags)]
-            missing = [key for key in keys if key not in retimed]
-            paths = [candidates[index][::-1].copy() if flip else candidates[index]
-                     for index, flip in missing]
-            for key, path, (trajectory, reason) in zip(
-                    missing, paths, retime_all(paths, limits, workers)):
-                retimed[key] = (path, trajectory)
-                if trajectory is None:
-                    unretimed.append(f'query {int(keep[key[0]])}: {reason}')
-            failed = [index for index, flip in keys if retimed[(index, flip)][1] is None]
-            if not failed:
-                break
-            live = [i for i in live if i not in failed]
-        ordered = [retimed[(int(i), bool(f))][0] for i, f in zip(indices, flags)]
-        trajectories = [retimed[(int(i), bool(f))][1] for i, f in zip(indices, flags)]
+        # Duplicates out, then order and retime in bounded time (foldpath_ros.plan_retime).
+        live, duplicates = suppress_duplicates(candidates, settings.duplicate_distance)
+        dropped = [{'query': int(keep[index]), 'reason': f'duplicate of query {int(keep[of])} '
+                    f'(mean distance {1e3 * gap:.1f} mm < duplicate_distance)'}
+                   for index, of, gap in duplicates]
+        result = order_and_retime(candidates, live, settings, workers, cancelled)
+        if cancelled is not None and cancelled():
+            raise PlanCancelled('plan cancelled')
+        dropped += [{'query': int(keep[index]), 'reason': reason}
+                    for index, reason in result.dropped]
+        indices, flags, transit = result.indices, result.flipped, result.transit
+        ordered, trajectories = result.paths, result.trajectories
         clock.lap('retime')
+        order_ms = result.order_ms
         clock.timings['retime'] -= order_ms
         clock.timings['order'] = order_ms
         cell_time = estimate_cell_time([trajectory.duration for trajectory in trajectories],
@@ -497,7 +428,12 @@ class Planner:
             num_finite_points=num_finite,
             centre=centre,
             scale=scale,
-            extras=dict({'unretimed_paths': unretimed} if unretimed else {},
+            extras=dict({'unretimed_paths': [f"query {d['query']}: {d['reason']}"
+                                             for d in dropped]} if dropped else {},
+                        dropped_paths=sorted(dropped, key=lambda d: d['query']),
+                        relaxed_paths=[{'query': int(keep[index]), 'relaxed': note}
+                                       for index, note in result.relaxed],
+                        size_warning=size_warning,
                         canonical_yaw_deg=float(np.degrees(np.arctan2(rotation[1, 0],
                                                                       rotation[0, 0])))),
         )

@@ -278,13 +278,12 @@ class PlannerClient:
 
     def diagnostics(self, predicate=None, timeout=10.0):
         """Return {key: value} of the planner's newest diagnostics status (matching)."""
-        prefix = f'{self.planner.name}: planner'
-
         def find():
             for msg in reversed(self.messages('/diagnostics')):
                 for status in msg.status:
-                    if status.name == prefix:
+                    if status.name == self.planner.fqn:
                         values = {kv.key: kv.value for kv in status.values}
+                        values['_keys'] = [kv.key for kv in status.values]
                         values['_level'] = status.level
                         values['_message'] = status.message
                         if predicate is None or predicate(values):

@@ -169,8 +169,11 @@ def test_scale_factor_maps_back_to_metres(tmp_path, points, plan):
     settings = plan.settings.replace(path_smoothing=2 * plan.settings.path_smoothing)
     doubled = Planner.from_checkpoint(doubled_ckpt, settings=settings).plan(points * 2)
     original, bigger = _by_query(plan), _by_query(doubled)
-    assert set(original) & set(bigger)
-    for query in set(original) & set(bigger):
+    # A path retimed only after relaxing (smoothed more) is not the scaled original.
+    relaxed = {entry['query'] for p in (plan, doubled) for entry in p.extras['relaxed_paths']}
+    common = (set(original) & set(bigger)) - relaxed
+    assert common
+    for query in common:
         a, b = original[query], bigger[query]
         if not np.allclose(2 * a[0, :3], b[0, :3], atol=1e-3):
             b = b[::-1]
@@ -299,3 +302,115 @@ def test_smoothing_setting_changes_the_paths(planner, points):
         assert a.shape == b.shape
         assert np.abs(a - b).max() > 1e-4
         np.testing.assert_allclose(b[[0, -1], :3], a[[0, -1], :3], atol=0.05)
+
+
+# ------------------------------------------------------- issue 14: bad clouds, bounded plans
+def test_clouds_far_outside_metres_refused_or_warned(planner, points):
+    """A part at 1e30 or 1e38 m is refused; a part in millimetres plans with a units warning."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')  # no numpy RuntimeWarning on absurd values either
+        for factor in (1e30, 3e38 / np.abs(points).max()):
+            with pytest.raises(PlanInputError, match='not a part in metres'):
+                planner.prepare_points(points * factor)
+        shifted = points + 1e8
+        with pytest.raises(PlanInputError, match='coordinate of 1e\\+08 m'):
+            planner.prepare_points(shifted)
+    assert planner.size_warning(planner.prepare_points(points)) is None
+    millimetres = planner.prepare_points(points * 1000.0)
+    warning = planner.size_warning(millimetres)
+    extent = float(np.linalg.norm(millimetres - millimetres.mean(axis=0), axis=1).max())
+    assert warning and 'millimetres' in warning and f'{extent:.3g} m' in warning
+    tiny = planner.size_warning(planner.prepare_points(points * 0.01))
+    assert tiny and 'larger unit' in tiny
+
+
+def _stroke(offset=0.0, noise=0.0, count=64, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 1.0, count)
+    positions = np.stack([0.5 * t, np.full(count, offset), np.zeros(count)], axis=1)
+    positions += rng.normal(scale=noise, size=positions.shape) if noise else 0.0
+    return np.concatenate([positions, np.tile([0.0, 0.0, 1.0], (count, 1))], axis=1)
+
+
+def test_duplicate_strokes_suppressed_before_retiming():
+    """Two predictions of one stroke (reversed, 3 mm noise): the less confident is dropped."""
+    from foldpath_ros.plan_retime import suppress_duplicates
+
+    first = _stroke()
+    again = _stroke(noise=0.003, seed=1)[::-1]
+    neighbour = _stroke(offset=0.08)  # the next raster pass, 8 cm away: kept
+    kept, duplicates = suppress_duplicates([first, again, neighbour], 0.02)
+    assert kept == [0, 2]
+    ((index, of, gap),) = duplicates
+    assert (index, of) == (1, 0) and 0.0 < gap < 0.01
+    assert suppress_duplicates([first, again, neighbour], 0.0)[0] == [0, 1, 2]
+
+
+def test_retime_budgets_bound_the_work_and_say_what_was_cut():
+    """A per-path budget cuts a slow path; a plan budget cuts what is left; reasons named."""
+    import time
+
+    from foldpath_ros.parallel import retime_many
+    from foldpath_ros.retime import RetimeLimits
+
+    limits = RetimeLimits(control_period=0.01)
+    slow = [_stroke(noise=0.004, count=1500, seed=seed) for seed in range(6)]
+    started = time.monotonic()
+    (cut,) = retime_many(slow[:1], limits, workers=1, path_budget=0.05)
+    assert cut.trajectory is None and 'retime_path_budget' in cut.reason
+    assert time.monotonic() - started < 5.0
+    started = time.monotonic()
+    outcomes = retime_many(slow, limits, workers=1, path_budget=30.0, plan_budget=0.3)
+    elapsed = time.monotonic() - started
+    assert elapsed < 1.5, elapsed
+    reasons = [outcome.reason for outcome in outcomes if outcome.trajectory is None]
+    assert sum('retime_plan_budget' in reason for reason in reasons) >= 2, reasons
+
+
+def test_a_refused_path_is_relaxed_rather_than_dropped():
+    """A noisy wave the retimer refuses as it comes retimes once smoothed (reported)."""
+    from foldpath_ros.parallel import retime_many
+    from foldpath_ros.retime import retime_path, RetimeError, RetimeLimits
+
+    rng = np.random.default_rng(0)
+    t = np.linspace(0.0, 1.0, 400)
+    positions = np.stack([0.6 * t, 0.05 * np.sin(40 * t), np.zeros_like(t)], axis=1)
+    positions += rng.normal(scale=0.002, size=positions.shape)
+    path = np.concatenate([positions, np.tile([0.0, 0.0, 1.0], (400, 1))], axis=1)
+    limits = RetimeLimits(control_period=0.01)
+    with pytest.raises(RetimeError):
+        retime_path(path, limits)
+    (outcome,) = retime_many([path], limits, relax_sigma=0.03)
+    assert outcome.trajectory is not None and 'smoothed 30 mm' in outcome.relaxed
+    assert np.abs(outcome.path - path).max() > 1e-3  # the trajectory follows the relaxed path
+    (refused,) = retime_many([path], limits)
+    assert refused.trajectory is None and 'no trajectory within the limits' in refused.reason
+
+
+def test_plan_reports_every_dropped_query(planner, points):
+    """Dropped queries (duplicates, retiming) are listed with reasons, never executed."""
+    loose = planner.plan(points, planner.settings.replace(duplicate_distance=1.0))
+    dropped = loose.extras['dropped_paths']
+    assert dropped and all(entry['reason'].startswith('duplicate of query') for entry in dropped)
+    executed = {int(q) for q in loose.query_indices}
+    assert not executed & {entry['query'] for entry in dropped}
+    assert loose.num_paths + len(dropped) == planner.plan(points).num_paths + len(
+        planner.plan(points).extras['dropped_paths'])
+
+
+def test_model_file_errors_name_the_file(tmp_path, checkpoint):
+    """A .pt path, missing weights, missing config: each says which file and what is wrong."""
+    torch_file = tmp_path / 'model.pt'
+    torch_file.write_bytes(b'not really')
+    with pytest.raises(CheckpointError, match=r"model.pt: '\.pt' is not a supported model format"):
+        Planner.from_checkpoint(torch_file)
+    lonely = tmp_path / 'lonely.json'
+    lonely.write_text(checkpoint.with_suffix('.json').read_text())
+    with pytest.raises(CheckpointError, match=r'model weights .*lonely\.safetensors not found'):
+        Planner.from_checkpoint(lonely)
+    weights = tmp_path / 'nojson.safetensors'
+    weights.write_bytes(checkpoint.read_bytes())
+    with pytest.raises(CheckpointError, match=r'config .*nojson\.json is missing'):
+        Planner.from_checkpoint(weights)

@@ -9,7 +9,7 @@ import struct
 import tracemalloc
 
 from foldpath_ros.ros.cloud import CloudError, decode_cloud, encode_cloud, MAX_CLOUD_POINTS
-from hypothesis import given, HealthCheck, settings, strategies as st
+from hypothesis import given, HealthCheck, seed, settings, strategies as st
 import numpy as np
 import pytest
 from sensor_msgs.msg import PointCloud2, PointField
@@ -329,3 +329,54 @@ def test_fuzz_random_clouds(msg):
 def test_fuzz_mutated_clouds(msg):
     """Valid clouds with mutated headers/bytes: CloudError or finite points, nothing else."""
     _check_decode(msg)
+
+
+# ---------------------------------------------------------------- issue 14: impossible input
+def test_overlapping_coordinate_fields_refused():
+    """x, y, z all at offset 0, or x@0 y@2 z@4 (sharing bytes): refused as impossible layouts."""
+    same = _good()
+    for field in same.fields:
+        field.offset = 0
+    with pytest.raises(CloudError, match="fields 'x' .* and 'y' .* overlap"):
+        decode_cloud(same)
+    staggered = _good()
+    for field, offset in zip(staggered.fields, (0, 2, 4)):
+        field.offset = offset
+    with pytest.raises(CloudError, match="'x' \\(bytes 0-3\\) and 'y' \\(bytes 2-5\\) overlap"):
+        decode_cloud(staggered)
+    # Adjacent FLOAT64 fields and an extra field inside the padding are fine.
+    rows = _rows(5, seed=9, extra=('intensity',))
+    msg = pack_cloud(rows, [('x', 0, F64), ('y', 8, F64), ('z', 16, F64),
+                            ('intensity', 24, F32)], 32)
+    assert decode_cloud(msg).shape == (5, 3)
+
+
+def test_coordinates_beyond_float32_refused():
+    """FLOAT64 box x 1e300, box x 1e39, a valid box plus one point at 1e300: CloudError."""
+    box = np.random.default_rng(10).uniform(-0.5, 0.5, size=(500, 3))
+    box[0] = [0.5, 0.5, 0.5]  # a 1 m box: x 1e39 reaches 5e38 > float32's 3.4e38
+    one_far = box.copy()
+    one_far[17] = [1e300, 0.0, 0.0]
+    for points in (box * 1e300, box * 1e39, one_far, -box * 1e39):
+        msg = encode_cloud(points, dtype=np.float64)
+        with pytest.raises(CloudError, match='beyond the float32 range'):
+            decode_cloud(msg)
+    # FLOAT32 cannot hold 5e38: those rows are infinite and dropped; the rest, up to 3.4e38,
+    # decode (the planner refuses their extent: test_planner).
+    with np.errstate(over='ignore'):
+        partial = decode_cloud(encode_cloud(box * 1e39))
+    assert 0 < len(partial) < len(box) and np.isfinite(partial).all()
+    assert decode_cloud(encode_cloud(box * 1e30, dtype=np.float64)).shape == (500, 3)
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=list(HealthCheck),
+          database=None)
+@seed(14)
+@given(st.one_of(random_clouds(), mutated_clouds()))
+def test_fuzz_raises_no_numpy_warnings(msg):
+    """Seeded fuzz: decoding never emits a numpy RuntimeWarning (they reach the node's stderr)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        _check_decode(msg)

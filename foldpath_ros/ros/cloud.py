@@ -13,6 +13,8 @@ copied, so memory stays bounded by ``max_points`` whatever the cloud size (a 10^
 costs the same ~24 MB as a 10^6-point one). The planner farthest-point-samples a few thousand
 points out of this anyway. Set ``max_points=None`` to decode every point.
 
+Refused besides malformed headers: x/y/z fields that share bytes (an impossible layout) and
+coordinates beyond the float32 range (a FLOAT64 field holding 1e300 is no scan in metres).
 Errors are :class:`CloudError` (a ``ValueError``) with a message naming the offending field.
 """
 import math
@@ -22,6 +24,8 @@ from sensor_msgs.msg import PointCloud2, PointField
 
 #: Default cap on decoded points; larger clouds are decimated (uniform index stride).
 MAX_CLOUD_POINTS = 1_000_000
+#: Coordinates beyond this (float32's largest value) are refused, even in FLOAT64 fields.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 _FLOAT_TYPES = {PointField.FLOAT32: 'f4', PointField.FLOAT64: 'f8'}
 _INTEGER_TYPE_NAMES = {
@@ -69,6 +73,15 @@ def _xyz_fields(msg):
         names = [field.name for field in msg.fields]
         raise CloudError(
             f'PointCloud2 has no {"/".join(missing)} field (fields: {names or "none"})')
+    # Two coordinates sharing bytes cannot be a real layout (x, y, z all at offset 0 read the
+    # same number three times; x@0, y@2, z@4 mix halves of floats).
+    spans = sorted((offset, offset + dtype.itemsize, name)
+                   for name, (offset, dtype) in found.items())
+    for (start, end, name), (next_start, next_end, next_name) in zip(spans, spans[1:]):
+        if next_start < end:
+            raise CloudError(
+                f"PointCloud2 fields '{name}' (bytes {start}-{end - 1}) and '{next_name}' "
+                f'(bytes {next_start}-{next_end - 1}) overlap: not a valid point layout')
     return found
 
 
@@ -117,6 +130,11 @@ def decode_cloud(msg, max_points=MAX_CLOUD_POINTS):
         points = points[finite]
     if len(points) == 0:
         raise CloudError(f'PointCloud2 has no finite point (all {count} are NaN or infinite)')
+    largest = max(float(points.max()), -float(points.min()))  # no (M, 3) temporary
+    if largest > FLOAT32_MAX:
+        raise CloudError(
+            f'PointCloud2 has a coordinate of {largest:.3g}, beyond the float32 range '
+            f'({FLOAT32_MAX:.3g}): not a scan in metres')
     return points
 
 

@@ -10,6 +10,16 @@ was gone, but the last output of a plan still arrived ~80 ms (median) after the 
 to 194 ms (windows part, 15 paths). The node's CPU in the 10 s after a plan (its reader gone)
 was 0.4 % of a core at 50 ms and 0.5 % at 10 ms.
 
+Large clouds (``msg_docs/planner_node.md``, "Large clouds"): a best-effort sample that does not
+fit the *publisher's* Fast DDS shared-memory segment (512 KB by default) is lost on the same
+host, and the subscriber cannot change that (measured with ``bench/bench_node.py --arrival``:
+0 of 3 clouds of 1, 5 or 20 MB from a default-configured publisher arrived, whatever the
+subscriber's transports). The node's own segment only bounds what *it* publishes, so the
+profile gives it :data:`SHM_SEGMENT_BYTES` (its path slots then reach best-effort subscribers
+too) and asks for :data:`UDP_BUFFER_BYTES` UDP socket buffers (capped by the kernel's
+``net.core.rmem_max``/``wmem_max``) for fragmented samples arriving from other hosts. The
+publisher-side recipe is :data:`SCANNER_RECIPE` (``msg_docs/scanner_fastdds.xml``).
+
 :func:`install_writer_profile` must run before ``rclpy.init``. It does nothing when the user
 configured Fast DDS (``FASTRTPS_DEFAULT_PROFILES_FILE`` / ``FASTDDS_DEFAULT_PROFILES_FILE``)
 or chose another middleware; otherwise it writes the profile to a private temporary file
@@ -19,9 +29,37 @@ import os
 import tempfile
 
 HEARTBEAT_PERIOD_NS = 10_000_000
+# The node's shared-memory segment (bytes): the largest samples it can publish on this host.
+SHM_SEGMENT_BYTES = 64 * 2 ** 20
+# Requested UDP send/receive socket buffers (bytes; the kernel caps them at rmem/wmem_max).
+UDP_BUFFER_BYTES = 4 * 2 ** 20
+#: The tested publisher-side profile for scanners sending large best-effort clouds.
+SCANNER_RECIPE = 'msg_docs/scanner_fastdds.xml'
 
 PROFILE = f"""<?xml version="1.0" encoding="UTF-8"?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>foldpath_shm</transport_id>
+      <type>SHM</type>
+      <segment_size>{SHM_SEGMENT_BYTES}</segment_size>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>foldpath_udp</transport_id>
+      <type>UDPv4</type>
+      <sendBufferSize>{UDP_BUFFER_BYTES}</sendBufferSize>
+      <receiveBufferSize>{UDP_BUFFER_BYTES}</receiveBufferSize>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="foldpath_planner_participant" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>foldpath_shm</transport_id>
+        <transport_id>foldpath_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
   <data_writer profile_name="foldpath_planner_writer" is_default_profile="true">
     <times>
       <heartbeatPeriod><sec>0</sec><nanosec>{HEARTBEAT_PERIOD_NS}</nanosec></heartbeatPeriod>

@@ -302,12 +302,33 @@ def empty_trajectory(header):
     return MultiDOFJointTrajectory(header=copy_header(header), joint_names=[TCP_JOINT])
 
 
-def confidences_message(confidences):
-    """Return a ``std_msgs/Float32MultiArray`` with one value per path (dimension 'paths')."""
+def plan_label(plan_id):
+    """Return the label that carries a plan id (``plan <id>``) on the confidences and markers."""
+    return f'plan {plan_id}'
+
+
+def plan_id_of(confidences):
+    """Return the plan id a confidences message carries, or None (an older sender's)."""
+    for dimension in confidences.layout.dim[1:]:
+        if dimension.label.startswith('plan '):
+            return dimension.label[len('plan '):]
+    return None
+
+
+def confidences_message(confidences, plan_id=None):
+    """
+    Return a ``std_msgs/Float32MultiArray`` with one value per path (dimension 'paths').
+
+    With ``plan_id`` the layout has a second dimension of size 1 labelled ``plan <id>`` (the
+    array is K x 1, the same K values in the same order).
+    """
     values = [float(value) for value in np.asarray(confidences, dtype=np.float64)]
     message = Float32MultiArray()
     message.layout.dim = [MultiArrayDimension(label='paths', size=len(values),
                                               stride=len(values))]
+    if plan_id is not None:
+        message.layout.dim.append(MultiArrayDimension(label=plan_label(plan_id), size=1,
+                                                      stride=1))
     message.data = values
     return message
 
@@ -327,15 +348,17 @@ def marker_array(plan, header, arrows_per_path=8, arrow_length=0.05, line_width=
     Line strips (namespace ``paths``, id k) run through the deposition points (at most
     ``max_strip_points``, evenly spread, ends included) coloured by confidence; arrows
     (namespace ``nozzle``) point along the spray direction and end at the deposition point
-    (starting at the TCP when ``tcp_standoff`` is larger than their length).
+    (starting at the TCP when ``tcp_standoff`` is larger than their length). Every marker's
+    ``text`` is ``plan <plan id>``.
     """
     header = copy_header(header)
-    markers = [Marker(header=header, action=Marker.DELETEALL)]
+    label = plan_label(plan.plan_id)  # every marker's text: which plan drew it
+    markers = [Marker(header=header, action=Marker.DELETEALL, text=label)]
     arrow_id = 0
     for k, path in enumerate(plan.paths):
         colour = confidence_colour(plan.confidences[k])
         strip = Marker(header=header, ns='paths', id=k, type=Marker.LINE_STRIP,
-                       action=Marker.ADD)
+                       action=Marker.ADD, text=label)
         strip.pose.orientation.w = 1.0
         strip.scale.x = float(line_width)
         strip.color = colour
@@ -350,7 +373,7 @@ def marker_array(plan, header, arrows_per_path=8, arrow_length=0.05, line_width=
             tip, direction = path[row, :3], path[row, 3:]
             tail = tip - length * direction
             arrow = Marker(header=header, ns='nozzle', id=arrow_id, type=Marker.ARROW,
-                           action=Marker.ADD)
+                           action=Marker.ADD, text=label)
             arrow.pose.orientation.w = 1.0
             arrow.points = [Point(x=float(tail[0]), y=float(tail[1]), z=float(tail[2])),
                             Point(x=float(tip[0]), y=float(tip[1]), z=float(tip[2]))]
@@ -392,5 +415,5 @@ def plan_messages(plan, header, tcp_standoff=None, nozzle_axis=None, serialized=
         trajectories.append(to_trajectory(samples, header))
         spray.append(spray_message(trajectory, header))
     return PlanMessages(paths=paths, trajectories=trajectories, spray=spray,
-                        confidences=confidences_message(plan.confidences),
+                        confidences=confidences_message(plan.confidences, plan.plan_id),
                         markers=marker_array(plan, header, tcp_standoff=standoff))

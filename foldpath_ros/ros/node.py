@@ -13,25 +13,26 @@ Run: ``ros2 run foldpath_ros planner --ros-args -p model_path:=X.safetensors`` (
 ``python -m foldpath_ros.ros.node --ros-args ...``).
 """
 from dataclasses import dataclass
-import math
 import os
 import sys
 import threading
 import time
 import uuid
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from foldpath_ros import parallel
-from foldpath_ros.planner import (NOZZLE_AXES, PlanInputError, Planner, PlannerSettings,
+from foldpath_ros.planner import (PlanCancelled, PlanInputError, Planner, PlannerSettings,
                                   shipped_model_path)
-from foldpath_ros.ros import messages
+from foldpath_ros.ros import messages, parameters
 from foldpath_ros.ros.cloud import CloudError, decode_cloud, MAX_CLOUD_POINTS
-from foldpath_ros.ros.dds_profile import install_writer_profile
+from foldpath_ros.ros.dds_profile import install_writer_profile, SCANNER_RECIPE
+from foldpath_ros.ros.diagnostics import drop_summary, planner_status
+from foldpath_ros.ros.parameters import RELIABILITIES, SPECS, valid_frame_id
 from nav_msgs.msg import Path as PathMessage
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
@@ -42,45 +43,20 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-RELIABILITIES = ('best_effort', 'reliable')
-DEVICES_HELP = "'cpu', 'cuda', 'cuda:N' or 'auto'"
-
 # Parameters that map one-to-one onto PlannerSettings fields.
 _SETTINGS_PARAMETERS = (
     'confidence_threshold', 'max_paths', 'num_waypoints', 'input_points', 'nozzle_axis',
     'tcp_standoff', 'spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
-    'max_angular_acceleration', 'control_period', 'path_smoothing', 'retime_workers')
+    'max_angular_acceleration', 'control_period', 'path_smoothing', 'retime_workers',
+    'duplicate_distance', 'retime_path_budget', 'retime_plan_budget')
+# Longest wait (s) for the worker thread at shutdown (a network forward cannot be cut).
+STOP_TIMEOUT = 3.0
+# At most one 'clouds lost in transport' warning per this many seconds.
+LOST_WARNING_PERIOD = 10.0
 
 
 class StartupError(RuntimeError):
     """The node cannot start: the model did not load (message names the path) or bad parameters."""
-
-
-def valid_frame_id(frame_id):
-    """Return the reason ``frame_id`` is unusable as a TF frame, or None when it is fine."""
-    if not frame_id:
-        return 'is empty'
-    if any(character.isspace() or not character.isprintable() for character in frame_id):
-        return f'{frame_id!r} contains whitespace or control characters'
-    return None
-
-
-def _float_range(low, high, description, read_only=False):
-    return ParameterDescriptor(
-        description=description, read_only=read_only,
-        floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high),
-                                                 step=0.0)])
-
-
-def _int_range(low, high, description, read_only=False):
-    return ParameterDescriptor(
-        description=description, read_only=read_only,
-        integer_range=[IntegerRange(from_value=int(low), to_value=int(high), step=1)])
-
-
-def _text(description, constraints='', read_only=False):
-    return ParameterDescriptor(description=description, additional_constraints=constraints,
-                               read_only=read_only)
 
 
 @dataclass
@@ -121,10 +97,12 @@ class PlannerNode(Node):
         self._replan_requests = []
         self._stopping = False
         self._latest = None  # (points, header, decode_ms) of the newest valid cloud
+        self._last_good = None  # the newest cloud that planned without an input error
         self._live_slots = 0
         self._slot_publishers = []  # per slot: (Path, trajectory, spray signal) publishers
-        self._stats = {'received': 0, 'dropped': 0, 'rejected': 0, 'planned': 0,
+        self._stats = {'received': 0, 'dropped': 0, 'lost': 0, 'rejected': 0, 'planned': 0,
                        'plan_failures': 0}
+        self._lost_warned_at = -LOST_WARNING_PERIOD
         self._rejections = {}
         self._status = (DiagnosticStatus.OK, 'waiting for the first cloud')
         self._last_plan = None
@@ -146,8 +124,9 @@ class PlannerNode(Node):
                                                       self._latched)
         self._markers_pub = self.create_publisher(MarkerArray, 'markers', self._latched)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(PointCloud2, 'cloud', self._on_cloud, cloud_qos,
-                                 callback_group=self._cloud_group)
+        self.create_subscription(
+            PointCloud2, 'cloud', self._on_cloud, cloud_qos, callback_group=self._cloud_group,
+            event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_lost))
         self.create_service(Trigger, 'replan', self._on_replan,
                             callback_group=self._service_group)
         self.create_timer(1.0, self._publish_diagnostics, callback_group=self._timer_group)
@@ -163,12 +142,9 @@ class PlannerNode(Node):
     # ----------------------------------------------------------------- parameters and model
     def _declare_and_load(self):
         """Declare model_path/device, load the model, then declare the rest with its sizes."""
-        self._model_path = self.declare_parameter(
-            'model_path', shipped_model_path(),
-            _text('FoldPath checkpoint (X.safetensors with X.json beside it); default: the '
-                  'shipped models/foldpath_small.safetensors', read_only=True)).value
-        device = self.declare_parameter(
-            'device', 'cpu', _text('Inference device', DEVICES_HELP, read_only=True)).value
+        parameters.coerce_overrides(self)
+        self._model_path = self._declare('model_path', shipped_model_path()).value
+        device = self._declare('device', 'cpu').value
         try:
             self.planner = Planner.from_checkpoint(self._model_path, device=device)
         except (OSError, ValueError, RuntimeError, KeyError) as error:
@@ -179,52 +155,21 @@ class PlannerNode(Node):
         config = self.planner.config
         defaults = PlannerSettings()
         first_centroids = config.encoder.set_abstraction[0].num_centroids
-        self.declare_parameter('input_points', int(config.num_points), _int_range(
-            first_centroids, max(65536, config.num_points),
-            "Points the cloud is farthest-point-sampled to (default: the model's training "
-            'size)', read_only=True))
-        self.declare_parameter('max_cloud_points', MAX_CLOUD_POINTS, _int_range(
-            1000, 100_000_000, 'Clouds above this many points are decimated with a uniform '
-            'stride while decoding (bounded memory)', read_only=True))
-        self.declare_parameter('cloud_reliability', 'best_effort', _text(
-            'Reliability of the cloud subscription (sensor-data QoS, depth 1)',
-            ' or '.join(RELIABILITIES), read_only=True))
-        self.declare_parameter('confidence_threshold', defaults.confidence_threshold,
-                               _float_range(0.0, 1.0, 'Paths below this confidence are dropped'))
-        self.declare_parameter('max_paths', min(defaults.max_paths, config.num_queries),
-                               _int_range(1, 1024, 'At most this many paths (the model has '
-                                          f'{config.num_queries} queries)'))
-        self.declare_parameter('num_waypoints', int(config.test_waypoints), _int_range(
-            2, max(4096, config.test_waypoints), 'Waypoints per path asked of the network'))
-        self.declare_parameter('auto_plan', True, ParameterDescriptor(
-            description='Plan every incoming cloud (false: only on the replan service)'))
-        self.declare_parameter('frame_id', '', _text(
-            "Frame of the outputs; empty: the input cloud's frame", 'no whitespace'))
-        self.declare_parameter('nozzle_axis', defaults.nozzle_axis, _text(
-            'Tool axis along the spray direction', ', '.join(NOZZLE_AXES)))
-        self.declare_parameter('tcp_standoff', defaults.tcp_standoff, _float_range(
-            0.0, 1.0, 'TCP = deposition point - tcp_standoff * spray direction (m)'))
-        self.declare_parameter('spray_speed', defaults.spray_speed, _float_range(
-            0.001, 5.0, 'Constant TCP speed while spraying (m/s)'))
-        self.declare_parameter('max_acceleration', defaults.max_acceleration, _float_range(
-            0.001, 100.0, 'TCP acceleration limit (m/s^2)'))
-        self.declare_parameter('max_jerk', defaults.max_jerk, _float_range(
-            0.001, 10000.0, 'TCP jerk limit (m/s^3)'))
-        self.declare_parameter('max_angular_velocity', defaults.max_angular_velocity,
-                               _float_range(0.001, 100.0, 'Spray direction rate limit (rad/s)'))
-        self.declare_parameter('max_angular_acceleration', defaults.max_angular_acceleration,
-                               _float_range(0.001, 10000.0,
-                                            'Spray direction acceleration limit (rad/s^2)'))
-        self.declare_parameter('control_period', defaults.control_period, _float_range(
-            0.001, 1.0, 'Sample period of the published trajectories (s)'))
-        self.declare_parameter('path_smoothing', defaults.path_smoothing, _float_range(
-            0.0, 1.0, 'Gaussian low-pass of each network path along its arc length before '
-            'retiming (m, standard deviation; 0: raw poses)'))
-        self.declare_parameter('retime_workers', 0, _int_range(
-            0, 64, 'Processes retiming the paths of a plan in parallel (0: one per CPU core, '
-            'at most 4; 1: in the planning thread)'))
-        self.declare_parameter('replan_timeout', 60.0, _float_range(
-            0.1, 3600.0, 'Longest time a replan call waits for its plan (s)'))
+        self._declare('input_points', int(config.num_points), first_centroids,
+                      max(65536, config.num_points))
+        self._declare('max_cloud_points', MAX_CLOUD_POINTS)
+        self._declare('cloud_reliability', 'best_effort')
+        self._declare('max_paths', min(defaults.max_paths, config.num_queries))
+        self._declare('num_waypoints', int(config.test_waypoints), 2,
+                      max(4096, config.test_waypoints))
+        self._declare('auto_plan', True)
+        self._declare('frame_id', '')
+        self._declare('retime_workers', 0)
+        self._declare('replan_timeout', 60.0)
+        for name in _SETTINGS_PARAMETERS:
+            if not self.has_parameter(name):
+                self._declare(name, getattr(defaults, name))
+        self.add_pre_set_parameters_callback(parameters.pre_set)
         reliability = self.get_parameter('cloud_reliability').value
         if reliability not in RELIABILITIES:
             raise StartupError(f'cloud_reliability must be one of {RELIABILITIES}, '
@@ -236,6 +181,14 @@ class PlannerNode(Node):
         frame = self.get_parameter('frame_id').value
         if frame and valid_frame_id(frame):
             raise StartupError(f'frame_id {valid_frame_id(frame)}')
+        for name in SPECS:
+            reason = parameters.range_violation(self, self.get_parameter(name))
+            if reason:
+                raise StartupError(f'invalid parameter: {reason}')
+
+    def _declare(self, name, default, low=None, high=None):
+        return self.declare_parameter(name, default,
+                                      parameters.descriptor(SPECS[name], low, high))
 
     def _settings(self, overrides=None):
         """Return PlannerSettings from the current parameters (plus ``overrides``)."""
@@ -243,10 +196,13 @@ class PlannerNode(Node):
         values.update(overrides or {})
         return PlannerSettings(**values)
 
-    def _validate_parameters(self, parameters):
+    def _validate_parameters(self, changes):
         """On-set callback: refuse any change that makes the settings invalid."""
         overrides = {}
-        for parameter in parameters:
+        for parameter in changes:
+            reason = parameters.range_violation(self, parameter)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
             if parameter.name in _SETTINGS_PARAMETERS:
                 overrides[parameter.name] = parameter.value
             elif parameter.name == 'frame_id' and parameter.value:
@@ -267,6 +223,20 @@ class PlannerNode(Node):
                 self._stats['dropped'] += 1
             self._pending_cloud = (msg, time.perf_counter())
             self._lock.notify_all()
+
+    def _on_lost(self, event):
+        """DDS reports clouds lost in transport (e.g. larger than the publisher's segment)."""
+        with self._lock:
+            self._stats['lost'] = int(event.total_count)
+        now = time.monotonic()
+        if now - self._lost_warned_at >= LOST_WARNING_PERIOD:
+            self._lost_warned_at = now
+            self.get_logger().warning(
+                f'{event.total_count} cloud(s) lost in transport so far (DDS message_lost; '
+                'best effort drops a sample it cannot deliver whole). A cloud larger than the '
+                "publisher's Fast DDS shared-memory segment (512 KB by default) never arrives: "
+                f'give the scanner the profile {SCANNER_RECIPE}, or publish reliable with '
+                'cloud_reliability:=reliable (msg_docs/planner_node.md, "Large clouds")')
 
     def _on_replan(self, request, response):
         del request
@@ -304,6 +274,10 @@ class PlannerNode(Node):
             try:
                 self._serve(pending, waiters)
             except Exception as error:  # noqa: B902 - never let the worker die
+                if self._shutting_down():
+                    for waiter in waiters:
+                        waiter.finish(_Result(False, 'planner is shutting down'))
+                    return
                 self._stats['plan_failures'] += 1
                 self._status = (DiagnosticStatus.ERROR, f'internal error: {error}')
                 self._log_error(f'internal error while planning: {error!r}')
@@ -311,11 +285,17 @@ class PlannerNode(Node):
                     if not waiter.done.is_set():
                         waiter.finish(_Result(False, f'internal error: {error}'))
 
+    def _shutting_down(self):
+        """Return True once the node stops (stop() called, or the ROS context shut down)."""
+        return self._stopping or not self.context.ok()
+
     def _warm_up(self):
         """Plan a synthetic sphere once so the first real cloud does not pay for warm-up."""
         started = time.perf_counter()
         try:
             self.planner.warm_up(self._settings())
+        except PlanCancelled:
+            return
         except Exception as error:  # noqa: B902 - a failed warm-up is reported, not fatal
             self._log_error(f'warm-up plan failed: {error!r}')
             return
@@ -380,10 +360,16 @@ class PlannerNode(Node):
             return _Result(False, f'invalid parameters: {error}')
         plan_id = uuid.uuid4().hex[:12]
         try:
-            plan = self.planner.plan(points, settings, decode_ms=decode_ms, plan_id=plan_id)
+            plan = self.planner.plan(points, settings, decode_ms=decode_ms, plan_id=plan_id,
+                                     cancelled=self._shutting_down)
         except PlanInputError as error:
+            # A refused cloud never displaces the last good one: replan goes on with it.
             self._reject('unusable points', str(error))
+            self._latest = self._last_good
             return _Result(False, str(error))
+        except PlanCancelled:
+            return _Result(False, 'planner is shutting down')
+        self._last_good = self._latest
         override = self.get_parameter('frame_id').value
         out_header = messages.copy_header(header, override or None)
         start = time.perf_counter()
@@ -397,8 +383,13 @@ class PlannerNode(Node):
         self._stats['planned'] += 1
         message = (f'plan {plan_id}: {plan.num_paths} paths in {latency:.0f} ms (network '
                    f'{plan.timings["network"]:.0f} ms, retime {plan.timings["retime"]:.0f} ms)')
+        dropped = plan.extras.get('dropped_paths', [])
+        if dropped:
+            message += f'; dropped {len(dropped)}: {drop_summary(dropped)}'
         self._status = (DiagnosticStatus.OK, message)
         self.get_logger().info(message)
+        if plan.extras.get('size_warning'):
+            self.get_logger().warning(f'plan {plan_id}: {plan.extras["size_warning"]}')
         return _Result(True, message)
 
     def _publishers_for(self, slot):
@@ -432,32 +423,13 @@ class PlannerNode(Node):
     # ---------------------------------------------------------------------- diagnostics
     def _publish_diagnostics(self):
         level, text = self._status
-        values = {
-            'clouds received': self._stats['received'],
-            'clouds dropped (newer arrived)': self._stats['dropped'],
-            'clouds rejected': self._stats['rejected'],
-            'plans': self._stats['planned'],
-            'plan failures': self._stats['plan_failures'],
-            'last rejection': self._last_rejection,
-            'model': self._model_path,
-            'device': self.planner.device,
-        }
-        for kind, count in sorted(self._rejections.items()):
-            values[f'rejected ({kind})'] = count
-        plan = self._last_plan
-        if plan is not None:
-            values['last plan id'] = plan.plan_id
-            values['last plan paths'] = plan.num_paths
-            values['last latency ms'] = f'{plan.extras.get("latency_ms", math.nan):.1f}'
-            for stage, value in plan.timings.items():
-                values[f'last {stage} ms'] = f'{value:.1f}'
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: planner',
-                                  message=text[:500], hardware_id=self.planner.device,
-                                  values=[KeyValue(key=key, value=str(value))
-                                          for key, value in values.items()])
+        status = planner_status(
+            self.get_fully_qualified_name(), level, text, self.planner.device, self._stats,
+            self._rejections, self._last_rejection, self._last_plan, self._model_path,
+            self.planner.device)
         array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
         try:
+            array.header.stamp = self.get_clock().now().to_msg()
             self._diagnostics_pub.publish(array)
         except Exception:  # noqa: B902 - context already shut down
             pass
@@ -473,11 +445,16 @@ class PlannerNode(Node):
         with self._lock:
             self._stopping = True
             self._lock.notify_all()
-        self._worker.join(timeout=10.0)
+        self._worker.join(timeout=STOP_TIMEOUT)
 
 
 def main(args=None):
     """Run the planner node until SIGINT; return the exit status (0 on a clean stop)."""
+    argv = list(sys.argv if args is None else args)
+    own = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
+    if '-h' in own or '--help' in own:
+        print(parameters.usage('ros2 run foldpath_ros planner'), end='')
+        return 0
     profile = install_writer_profile()
     try:
         return _run(args)
@@ -505,10 +482,10 @@ def _run(args):
         pass
     finally:
         node.stop()
+        parallel.shutdown(terminate=True)
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         rclpy.try_shutdown()
-        parallel.shutdown()
     return 0
 
 
