@@ -31,6 +31,11 @@ model:
 # One model over all four categories on the streaming data (a fresh part every sample):
 # Adam 3e-4 -> 1e-8 cosine over max_steps, uniform random s, T following the longest GT path
 # (3 cm spacing) between 32 and 64, the paper's binary focal confidence target.
+# Every sample is seen in its canonical yaw (foldpath_ros.data.canonical), so no rotation
+# augmentation, and no mirroring: a mirrored raster runs right to left, which the expert never
+# does, so the mirrored and plain targets of one geometry disagree and the network learns their
+# average, a wiggle through the face's middle (issue 12: held-out position error 0.242 without
+# mirroring vs 0.306 with it at step 384, cuboids, canonical pose, same run).
 train:
   batch_size: 16
   epochs: 200
@@ -44,7 +49,9 @@ train:
   t_max: 64
   match_waypoints: 16
   confidence_target: binary
-  augment: {rotate_z: true, mirror_probability: 0.5, scale_range: [0.95, 1.05]}
+  augment: {rotate_z: false, mirror_probability: 0.0, scale_range: [0.95, 1.05]}
+  canonical_pose: true
+  centre: surface
   categories: [cuboids, windows, shelves, containers]
   stream_epoch_size: 2048
   heldout_size: 64
