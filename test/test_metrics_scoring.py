@@ -48,6 +48,7 @@ def test_oracle_predictions_score_perfectly(dataset, tmp_path):
     assert summary['coverage'] == pytest.approx(100.0)
     assert summary['PCD'] < 1.0  # full-resolution GT against itself resampled
     assert summary['samples'] == 2 and summary['samples_without_prediction'] == 0
+    assert summary['paths_per_part'] == summary['gt_paths_per_part'] == summary['gt_paths'] / 2
     assert (tmp_path / 'report' / 'report.md').read_text().count('| cuboids |') == 1
 
 
@@ -85,6 +86,8 @@ def test_dropping_paths_lowers_ap_and_coverage_as_predicted(dataset, tmp_path):
     assert summary['AP_DTW'] == pytest.approx(100.0 * reached / 101)
     assert summary['AP_DTW_50'] == pytest.approx(100.0 * reached / 101)
     assert 5.0 < summary['coverage'] < 95.0
+    assert summary['paths_per_part'] == pytest.approx(kept / 2)  # two samples
+    assert summary['gt_paths_per_part'] == pytest.approx(total / 2)
     figures = sorted(p.name for p in (tmp_path / 'report' / 'figures').iterdir())
     assert figures == ['coverage_cuboids.png', 'paths_cuboids.png']
 

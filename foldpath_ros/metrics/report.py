@@ -25,6 +25,8 @@ COLUMNS = (
     ('AP_DTW_easy', 'AP<sub>DTW</sub><sup>easy</sup> ↑', '{:.1f}'),
     ('coverage', 'Coverage % ↑', '{:.1f}'),
     ('uniformity_cv', 'Film CV ↓', '{:.2f}'),
+    ('paths_per_part', 'Paths/part ≥ thr.', '{:.1f}'),
+    ('gt_paths_per_part', 'Expert paths/part', '{:.1f}'),
 )
 
 
@@ -92,7 +94,9 @@ def write_report(out_dir, summaries, samples, method, settings, figures=True):
              'over 0.05:0.05:0.50 (0-100, higher is better). Coverage: share of the '
              'expert-painted area the predictions also paint (simulated spray, '
              '`foldpath_ros/metrics/coverage.py`). Film CV: coefficient of variation of the '
-             "predictions' film thickness over the area they cover.", '',
+             "predictions' film thickness over the area they cover. Paths/part: predictions "
+             'at or above the confidence threshold (what the node publishes at it), beside '
+             "the expert's count.", '',
              '## Settings', '']
     lines += [f'- {key}: `{value}`' for key, value in settings.items()]
     lines += ['', '## Per category', '']

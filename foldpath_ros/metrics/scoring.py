@@ -88,6 +88,9 @@ class SampleScore:
     predictions: int
     confident: int
     gt_paths: int
+    # predictions at or above the confidence threshold (``confident`` falls back to the top
+    # one when none is): what the node, at that threshold, would publish
+    above_threshold: int = 0
     pcd: float = float('nan')
     coverage_percent: float = float('nan')
     uniformity_cv: float = float('nan')
@@ -158,7 +161,9 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         confidences.append(prediction.confidences)
         keep = _confident(prediction, options.confidence_threshold)
         score = SampleScore(category=category, name=name, predictions=len(prediction.paths),
-                            confident=int(keep.size), gt_paths=len(sample.paths))
+                            confident=int(keep.size), gt_paths=len(sample.paths),
+                            above_threshold=int(np.sum(np.asarray(prediction.confidences)
+                                                       >= options.confidence_threshold)))
         if keep.size:
             per_path = int(np.median([len(pred_norm[k]) for k in keep]))
             gt_resampled = [norm.to_model(p) for p in _pcd_gt(sample.paths, max(per_path, 2))]
@@ -212,6 +217,10 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         'retime_skipped': int(sum(s.retime_skipped for s in samples)),
         'predictions': int(sum(s.predictions for s in samples)),
         'gt_paths': int(sum(s.gt_paths for s in samples)),
+        # paths per part at the threshold against the expert's: duplicates of one stroke
+        # count here (and as false positives in AP), not as coverage
+        'paths_per_part': float(np.mean([s.above_threshold for s in samples])),
+        'gt_paths_per_part': float(np.mean([s.gt_paths for s in samples])),
         'scale_m': scale,
     })
     return summary, samples
