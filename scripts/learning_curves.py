@@ -1,0 +1,94 @@
+#!/usr/bin/env python3
+"""
+Compare training runs by their held-out learning curves: a table and one PNG.
+
+    python scripts/learning_curves.py LABEL=RUN_DIR [LABEL=RUN_DIR ...] --out curves.png
+
+Reads each run's ``metrics.jsonl`` (``foldpath train``'s log). For every held-out evaluation
+it prints the step, the parts seen, the training minutes (the logged windows' samples over
+their samples/s, i.e. time in training steps, evaluations excluded), and the held-out
+position error, orientation error (1 - cos), F-score proxy and recall at F >= 0.5. The PNG
+plots position error and F-proxy against parts seen and against training minutes, so runs of
+different speed (model sizes) compare at equal CPU time as well as at equal data.
+"""
+import argparse
+from pathlib import Path
+import sys
+
+
+def curve(run_dir):
+    """Return the run's held-out records, each with ``samples`` and ``minutes`` added."""
+    from foldpath_ros.train.loop import read_metrics
+
+    records = read_metrics(Path(run_dir) / 'metrics.jsonl')
+    seconds, last_samples, last_step = 0.0, 0, 0
+    batch = None
+    out = []
+    for record in records:
+        if record.get('kind') == 'train':
+            samples = int(record['samples_seen'])
+            if record.get('samples_per_s'):
+                seconds += max(samples - last_samples, 0) / float(record['samples_per_s'])
+            step = int(record['step'])
+            if step > last_step:
+                batch = (samples - last_samples) / (step - last_step) if last_step else \
+                    samples / step
+            last_samples, last_step = samples, step
+        elif record.get('kind') == 'eval':
+            step = int(record['step'])
+            samples = round(step * batch) if batch else last_samples
+            out.append(dict(record, samples=samples, minutes=seconds / 60.0))
+    return out
+
+
+def main(argv=None):
+    """Print the table and write the PNG; return the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
+    parser.add_argument('runs', nargs='+', metavar='LABEL=RUN_DIR')
+    parser.add_argument('--out', type=Path, help='PNG to write')
+    args = parser.parse_args(argv)
+    curves = {}
+    for spec in args.runs:
+        label, sep, folder = spec.partition('=')
+        if not sep:
+            label, folder = Path(spec).name, spec
+        if not (Path(folder) / 'metrics.jsonl').is_file():
+            print(f'{folder}: no metrics.jsonl (not a run folder)', file=sys.stderr)
+            return 2
+        curves[label] = curve(folder)
+    print('| run | step | parts seen | train min | position | orientation | F-proxy | '
+          'recall@0.5 |')
+    print('|---|---|---|---|---|---|---|---|')
+    for label, records in curves.items():
+        for r in records:
+            print(f"| {label} | {r['step']} | {r['samples']} | {r['minutes']:.1f} | "
+                  f"{r['position']:.3f} | {r['orientation']:.4f} | {r.get('fproxy', 0):.3f} | "
+                  f"{r.get('recall50', 0):.3f} |")
+    if args.out:
+        import matplotlib
+
+        matplotlib.use('Agg')
+        import matplotlib.pyplot as plt
+
+        figure, axes = plt.subplots(2, 2, figsize=(11, 7))
+        for label, records in curves.items():
+            for column, x_key in enumerate(('samples', 'minutes')):
+                xs = [r[x_key] for r in records]
+                axes[0, column].plot(xs, [r['position'] for r in records], marker='o',
+                                     markersize=3, label=label)
+                axes[1, column].plot(xs, [r.get('fproxy', 0.0) for r in records], marker='o',
+                                     markersize=3, label=label)
+        for column, x_label in enumerate(('parts seen', 'training minutes (2 CPU cores)')):
+            axes[0, column].set_ylabel('held-out position error (normalised)')
+            axes[1, column].set_ylabel('held-out F-score proxy')
+            axes[1, column].set_xlabel(x_label)
+            axes[0, column].legend(fontsize=7)
+        figure.tight_layout()
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        figure.savefig(args.out, dpi=90)
+        print(f'wrote {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
