@@ -126,10 +126,14 @@ def test_item_round_trip():
 
 @pytest.fixture(scope='module')
 def canonical_planner(tmp_path_factory):
+    """Return a Planner on a tiny random-weight checkpoint trained (marked) canonical."""
     path = write_tiny_checkpoint(tmp_path_factory.mktemp('canonical_ckpt'), seed=3,
                                  train_config={'canonical_pose': True, 'centre': 'surface'})
-    return Planner.from_checkpoint(path, settings=PlannerSettings(confidence_threshold=0.0,
-                                                                  max_paths=4))
+    # generous retiming budgets: the random weights' paths are squiggles, and the test
+    # compares geometry, not how fast a loaded machine retimes them
+    settings = PlannerSettings(confidence_threshold=0.0, max_paths=4, retime_path_budget=60.0,
+                               retime_plan_budget=120.0)
+    return Planner.from_checkpoint(path, settings=settings)
 
 
 def _match(paths_a, paths_b):
