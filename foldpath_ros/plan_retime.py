@@ -40,6 +40,8 @@ class Retimed:
     dropped: list = field(default_factory=list)
     # (candidate index, what was relaxed) of executed paths retimed only once relaxed.
     relaxed: list = field(default_factory=list)
+    # Duplicates tried in place of a stroke whose first prediction did not retime.
+    promoted: list = field(default_factory=list)
 
 
 def _resampled(path):
@@ -73,20 +75,24 @@ def suppress_duplicates(candidates, distance):
     return kept, duplicates
 
 
-def order_and_retime(candidates, live, settings, workers, cancelled=None):
+def order_and_retime(candidates, live, settings, workers, cancelled=None, alternates=None):
     """
     Order ``candidates[i]`` for ``i`` in ``live`` and retime them; return :class:`Retimed`.
 
     A path without a trajectory is dropped and the rest re-ordered (retimes are cached per
-    direction). The retiming budgets of ``settings`` bound the whole call: once the plan budget
-    is spent, paths still unretimed are cut rather than retimed.
+    direction); when ``alternates[i]`` lists duplicates of a dropped ``i`` (most confident
+    first), the first one takes its place, so a stroke is lost only when none of its
+    predictions retimes. The retiming budgets of ``settings`` bound the whole call: once the
+    plan budget is spent, paths still unretimed are cut rather than retimed.
     """
     from foldpath_ros.ordering import order_paths
     from foldpath_ros.parallel import retime_many
 
     limits = settings.retime_limits()
-    relax = 2.0 * max(settings.path_smoothing, 0.01)
+    relax = 2.0 * max(settings.path_smoothing, 0.01) if settings.relax_retime else 0.0
     live = list(live)
+    spares = {index: list(others) for index, others in (alternates or {}).items()}
+    promoted = []
     retimed, dropped = {}, {}
     order_ms = 0.0
     started = time.monotonic()
@@ -123,9 +129,16 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None):
         if not failed:
             break
         live = [i for i in live if i not in failed]
+        for index in sorted(failed):
+            if spares.get(index) and not (budget > 0 and time.monotonic() - started >= budget):
+                spare = spares[index].pop(0)
+                spares[spare] = spares.pop(index)
+                promoted.append(spare)
+                live.append(spare)
     chosen = [retimed[key] for key in keys]
     return Retimed(
         indices=indices, flipped=flags, paths=[outcome.path for outcome in chosen],
         trajectories=[outcome.trajectory for outcome in chosen], transit=transit,
         order_ms=order_ms, dropped=sorted(dropped.items()),
-        relaxed=[(key[0], retimed[key].relaxed) for key in keys if retimed[key].relaxed])
+        relaxed=[(key[0], retimed[key].relaxed) for key in keys if retimed[key].relaxed],
+        promoted=promoted)

@@ -392,12 +392,15 @@ class Planner:
 
         # Duplicates out, then order and retime in bounded time (foldpath_ros.plan_retime).
         live, duplicates = suppress_duplicates(candidates, settings.duplicate_distance)
-        dropped = [{'query': int(keep[index]), 'reason': f'duplicate of query {int(keep[of])} '
-                    f'(mean distance {1e3 * gap:.1f} mm < duplicate_distance)'}
-                   for index, of, gap in duplicates]
-        result = order_and_retime(candidates, live, settings, workers, cancelled)
+        alternates = {}
+        for index, of, _ in duplicates:
+            alternates.setdefault(of, []).append(index)
+        result = order_and_retime(candidates, live, settings, workers, cancelled, alternates)
         if cancelled is not None and cancelled():
             raise PlanCancelled('plan cancelled')
+        dropped = [{'query': int(keep[index]), 'reason': f'duplicate of query {int(keep[of])} '
+                    f'(mean distance {1e3 * gap:.1f} mm < duplicate_distance)'}
+                   for index, of, gap in duplicates if index not in result.promoted]
         dropped += [{'query': int(keep[index]), 'reason': reason}
                     for index, reason in result.dropped]
         indices, flags, transit = result.indices, result.flipped, result.transit

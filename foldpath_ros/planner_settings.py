@@ -82,6 +82,8 @@ class PlannerSettings:
     retime_path_budget: float = 2.0
     # Longest retiming (s) of a whole plan; paths not retimed by then are cut; 0: no limit.
     retime_plan_budget: float = 4.0
+    # A path the retimer refuses is retried once smoothed more, with a looser deviation bound.
+    relax_retime: bool = True
     # Clouds whose points lie farther than this (m) from their centroid are refused.
     max_cloud_extent: float = 1e4
     # A cloud whose extent differs from the model's training scale by more than this factor
@@ -122,6 +124,8 @@ class PlannerSettings:
         for name, high in (('duplicate_distance', 1.0), ('retime_path_budget', 600.0),
                            ('retime_plan_budget', 3600.0)):
             _check_range(name, getattr(self, name), 0.0, high)
+        if not isinstance(self.relax_retime, bool):
+            raise ValueError(f'relax_retime must be a bool, got {self.relax_retime!r}')
         for name in ('max_cloud_extent', 'size_warning_factor'):
             _check_positive(name, getattr(self, name))
 

@@ -284,6 +284,7 @@ class PlannerClient:
                     if status.name == self.planner.fqn:
                         values = {kv.key: kv.value for kv in status.values}
                         values['_keys'] = [kv.key for kv in status.values]
+                        values['_name'] = status.name
                         values['_level'] = status.level
                         values['_message'] = status.message
                         if predicate is None or predicate(values):

@@ -48,7 +48,7 @@ _SETTINGS_PARAMETERS = (
     'confidence_threshold', 'max_paths', 'num_waypoints', 'input_points', 'nozzle_axis',
     'tcp_standoff', 'spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
     'max_angular_acceleration', 'control_period', 'path_smoothing', 'retime_workers',
-    'duplicate_distance', 'retime_path_budget', 'retime_plan_budget')
+    'duplicate_distance', 'retime_path_budget', 'retime_plan_budget', 'relax_retime')
 # Longest wait (s) for the worker thread at shutdown (a network forward cannot be cut).
 STOP_TIMEOUT = 3.0
 # At most one 'clouds lost in transport' warning per this many seconds.

@@ -69,6 +69,8 @@ PARAMETERS = (
          'path over it is cut and reported', 0.0, 600.0),
     Spec('retime_plan_budget', 'double', 'Longest retiming of one plan (s; 0: no limit); paths '
          'not done by then are cut and reported', 0.0, 3600.0),
+    Spec('relax_retime', 'bool', 'Retry a path the retimer refuses once, smoothed more and '
+         'with a twice looser deviation bound, before dropping it'),
     Spec('retime_workers', 'int', 'Processes retiming the paths of a plan in parallel (0: one '
          'per CPU core, at most 4; 1: in the planning thread)', 0, 64),
     Spec('replan_timeout', 'double', 'Longest time a replan call waits for its plan (s)',
