@@ -17,6 +17,18 @@ a procedural part's cloud and records when every output of its plan arrived (all
    the soak's first tenth to its end, the count of dropped clouds, and the backlog: the
    latency of the last cloud after the stream stops (should be about one plan).
 
+4. **Noisy paths** (``--phases noisy``, ``bench/node_phases.py``): many overlapping noisy
+   paths (a poor model at ``--noisy-threshold``, default 0.2, on a box; ``--noisy-params``
+   for both runs, e.g. ``num_waypoints=400,path_smoothing=0.0``): a burst of 8 clouds at 4 Hz
+   while ``replan`` is called every second. Plan times, paths, drops and replan answer times
+   with the node's settings against today's behaviour in the same run: the code of
+   ``--baseline-tree`` (a checkout from before issue 14: ``git archive 5a802e9 | tar -x -C
+   DIR``) or, without it, this node with the plan-time bounds switched off.
+5. **Cloud arrival** (``--phases arrival``): 3 best-effort clouds each of 1, 5 and 20 MB from
+   a publisher process with the default Fast DDS configuration, with the recipe
+   ``msg_docs/scanner_fastdds.xml``, and published reliable to a reliable subscription.
+
+Phases: ``--phases latency,soak`` (default), any of ``latency,soak,noisy,arrival``.
 Targets (small model, 2 cores): p50 <= 250 ms, RSS <= 1.5 GB, RSS drift < 5 %.
 Run: ``python bench/bench_node.py [--model X.safetensors] [--clouds 50] [--soak 500]``;
 without a model file it benchmarks a random-weight model of ``configs/small.yaml`` (the
@@ -237,7 +249,20 @@ def main(argv=None):
     parser.add_argument('--max-paths', type=int, default=None,
                         help='max_paths (default: the node default; 12 with random weights)')
     parser.add_argument('--category', default='windows')
+    parser.add_argument('--phases', default='latency,soak',
+                        help='comma-separated: latency, soak, noisy, arrival')
+    parser.add_argument('--noisy-threshold', type=float, default=None,
+                        help='confidence threshold of the noisy phase (default 0.2; 0.0 with '
+                        'random weights)')
+    parser.add_argument('--noisy-params', default='',
+                        help='node parameters of both noisy runs, e.g. path_smoothing=0.0')
+    parser.add_argument('--baseline-tree', default=None,
+                        help='noisy phase baseline: a checkout of the code before issue 14 '
+                        '(git archive 5a802e9 | tar -x -C DIR); default: this code, bounds off')
     args = parser.parse_args(argv)
+    phases = set(args.phases.split(','))
+    if 'soak' not in phases:
+        args.soak = 0
 
     import torch
 
@@ -264,6 +289,30 @@ def main(argv=None):
     points = sample_surface(part.mesh.vertices, part.mesh.faces, args.points,
                             np.random.default_rng(0))
     print(f'model: {model}{" (RANDOM weights, configs/small.yaml)" if random_weights else ""}')
+    if 'noisy' in phases or 'arrival' in phases:
+        from node_phases import cloud_arrival, noisy_paths
+
+        if 'noisy' in phases:
+            noisy_threshold = args.noisy_threshold if args.noisy_threshold is not None else (
+                0.0 if random_weights else 0.2)
+            box = make_part('cuboids', 0)
+            box_points = sample_surface(box.mesh.vertices, box.mesh.faces, args.points,
+                                        np.random.default_rng(0))
+            extra = dict(item.split('=', 1) for item in args.noisy_params.split(',') if item)
+            print(f'\nnoisy paths: {box.name}, threshold {noisy_threshold}, {extra or ""}model '
+                  f'{model}; a burst of 8 clouds at 4 Hz, replan every second (4 calls)')
+            noisy = noisy_paths(model, box_points, noisy_threshold, scratch, extra=extra,
+                                baseline_tree=args.baseline_tree)
+            today, bounded = noisy[next(iter(noisy))], noisy['node settings']
+            print(f'  ratio node settings / today: plan time p50 '
+                  f'{np.median(bounded["plan_ms"]) / np.median(today["plan_ms"]):.2f}, max '
+                  f'{max(bounded["plan_ms"]) / max(today["plan_ms"]):.2f}; longest replan '
+                  f'answer {max(bounded["replan_s"]) / max(today["replan_s"]):.2f}')
+        if 'arrival' in phases:
+            print('\nlarge best-effort clouds (publisher in another process, 3 of each size):')
+            cloud_arrival(model, scratch)
+        if not phases & {'latency', 'soak'}:
+            return 0
     print(f'part: {part.name}, cloud {args.points} points; threshold {threshold}, max_paths '
           f'{max_paths}; '
           f'{os.cpu_count()} CPUs, torch threads {torch.get_num_threads()}')

@@ -4,13 +4,14 @@ A plan's paths from network candidates to ordered, retimed trajectories, in boun
 :func:`suppress_duplicates` drops a candidate that repeats a more confident one (two queries
 predicting the same stroke: its mean distance to the other, in either direction, below
 ``duplicate_distance``), so the retimer never spends time on it and the gun never paints a
-stroke twice. :func:`order_and_retime` orders the survivors for execution, retimes each one in
-its execution direction (``foldpath_ros.parallel.retime_many``: a per-path and a per-plan
-time budget, one relaxed retry for a path the retimer refuses) and, when a path has no
-trajectory, re-orders the rest. Every candidate left out comes back with its query and the
-reason, for the log, the diagnostics and the ``replan`` answer.
+stroke twice. :func:`order_and_retime` orders the survivors for execution once, retimes each
+one in its execution direction (``foldpath_ros.parallel.retime_many``: a per-path and a
+per-plan time budget, one relaxed retry for a path the retimer refuses) and leaves out a path
+without a trajectory (the rest keep their order, so nothing is retimed twice). Every
+candidate left out comes back with its query and the reason, for the log, the diagnostics
+and the ``replan`` answer.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import time
 
 from foldpath_ros.data.sampling import resample_path
@@ -75,70 +76,121 @@ def suppress_duplicates(candidates, distance):
     return kept, duplicates
 
 
+def _transit(paths, home):
+    """Return the straight-line transit (m): home -> first start, each end -> next start."""
+    points = [np.asarray(home, dtype=np.float64)]
+    total = 0.0
+    for path in paths:
+        total += float(np.linalg.norm(path[0, :3] - points[-1]))
+        points.append(path[-1, :3])
+    return total
+
+
+def _insert(sequence, candidates, index, home):
+    """Insert candidate ``index`` where (and in the direction) it adds the least transit."""
+    path = candidates[index]
+    ends = [np.asarray(home, dtype=np.float64)]
+    for other, flip in sequence:
+        ends.append(candidates[other][0 if flip else -1, :3])
+    starts = [candidates[other][-1 if flip else 0, :3] for other, flip in sequence]
+    best = None
+    for position in range(len(sequence) + 1):
+        before = ends[position]
+        after = starts[position] if position < len(sequence) else None
+        for flip in (False, True):
+            entry, exit_ = (path[-1, :3], path[0, :3]) if flip else (path[0, :3], path[-1, :3])
+            cost = np.linalg.norm(entry - before)
+            if after is not None:
+                cost += np.linalg.norm(after - exit_) - np.linalg.norm(after - before)
+            if best is None or cost < best[0]:
+                best = (cost, position, flip)
+    sequence.insert(best[1], (int(index), bool(best[2])))
+
+
 def order_and_retime(candidates, live, settings, workers, cancelled=None, alternates=None):
     """
     Order ``candidates[i]`` for ``i`` in ``live`` and retime them; return :class:`Retimed`.
 
-    A path without a trajectory is dropped and the rest re-ordered (retimes are cached per
-    direction); when ``alternates[i]`` lists duplicates of a dropped ``i`` (most confident
-    first), the first one takes its place, so a stroke is lost only when none of its
-    predictions retimes. The retiming budgets of ``settings`` bound the whole call: once the
-    plan budget is spent, paths still unretimed are cut rather than retimed.
+    The order (``ordering.order_paths``) is computed once; a path without a trajectory
+    leaves it (the others keep their place and direction, so nothing is retimed twice), and
+    when ``alternates[i]`` lists duplicates of a dropped ``i`` (most confident first), the
+    first one is inserted where it adds the least transit, so a stroke is lost only when none
+    of its predictions retimes. Each round retimes every new path as it is, then, with what
+    is left of the budget, the refused ones relaxed (``relax_retime``). The retiming budgets
+    of ``settings`` bound the whole call: paths still unretimed when the plan budget runs out
+    are cut.
     """
     from foldpath_ros.ordering import order_paths
-    from foldpath_ros.parallel import retime_many
+    from foldpath_ros.parallel import Outcome, retime_many, RELAX_DEVIATION
+    from foldpath_ros.path_filter import smooth_path
 
     limits = settings.retime_limits()
     relax = 2.0 * max(settings.path_smoothing, 0.01) if settings.relax_retime else 0.0
-    live = list(live)
+    looser = replace(limits, max_deviation=RELAX_DEVIATION * limits.max_deviation)
+    note = (f'smoothed {1e3 * relax:.0f} mm and max_deviation '
+            f'{1e3 * looser.max_deviation:.0f} mm')
+    budget = settings.retime_plan_budget
+    over = f'not retimed within {budget:g} s (retime_plan_budget)'
     spares = {index: list(others) for index, others in (alternates or {}).items()}
     promoted = []
     retimed, dropped = {}, {}
-    order_ms = 0.0
     started = time.monotonic()
-    while True:
-        clock = time.perf_counter()
-        if live:
-            order = order_paths([candidates[i] for i in live], home=settings.home)
-            indices = np.array([live[i] for i in order.indices], dtype=np.int64)
-            flags = np.asarray(order.reversed, dtype=bool)
-            transit = float(order.transit_distance)
-        else:
-            indices, flags, transit = np.zeros(0, np.int64), np.zeros(0, bool), 0.0
-        order_ms += (time.perf_counter() - clock) * 1e3
-        keys = [(int(index), bool(flip)) for index, flip in zip(indices, flags)]
-        missing = [key for key in keys if key not in retimed]
-        budget = settings.retime_plan_budget
+
+    def run(paths, run_limits):
         remaining = budget - (time.monotonic() - started) if budget > 0 else 0.0
         if budget > 0 and remaining <= 0:
-            outcomes = [None] * len(missing)
-        else:
-            paths = [candidates[index][::-1].copy() if flip else candidates[index]
-                     for index, flip in missing]
-            outcomes = retime_many(paths, limits, workers, settings.retime_path_budget,
-                                   max(remaining, 1e-3) if budget > 0 else 0.0, relax,
-                                   cancelled)
-        for key, outcome in zip(missing, outcomes):
-            retimed[key] = outcome
-            if outcome is None:
-                dropped[key[0]] = f'not retimed within {budget:g} s (retime_plan_budget)'
-            elif outcome.trajectory is None:
-                dropped[key[0]] = outcome.reason
-        failed = {index for index, flip in keys
-                  if retimed[(index, flip)] is None or retimed[(index, flip)].trajectory is None}
-        if not failed:
+            return [Outcome(None, over, path) for path in paths]
+        outcomes = retime_many(paths, run_limits, workers, settings.retime_path_budget,
+                               max(remaining, 1e-3) if budget > 0 else 0.0, 0.0, cancelled)
+        for outcome in outcomes:
+            if outcome.trajectory is None and 'retime_plan_budget' in outcome.reason:
+                outcome.reason = over
+        return outcomes
+
+    clock = time.perf_counter()
+    live = list(live)
+    sequence = []
+    if live:
+        order = order_paths([candidates[i] for i in live], home=settings.home)
+        sequence = [(int(live[i]), bool(flip)) for i, flip in zip(order.indices, order.reversed)]
+    order_ms = (time.perf_counter() - clock) * 1e3
+    while True:
+        missing = [key for key in sequence if key not in retimed]
+        if not missing:
             break
-        live = [i for i in live if i not in failed]
-        for index in sorted(failed):
+        paths = [candidates[index][::-1].copy() if flip else candidates[index]
+                 for index, flip in missing]
+        for key, outcome in zip(missing, run(paths, limits)):
+            retimed[key] = outcome
+        retry = [key for key in missing if retimed[key].trajectory is None
+                 and 'budget)' not in retimed[key].reason]
+        if relax > 0 and retry:  # a path cut for time is not retried
+            smoother = [smooth_path(retimed[key].path, relax) for key in retry]
+            for key, outcome in zip(retry, run(smoother, looser)):
+                if outcome.trajectory is not None:
+                    outcome.relaxed = note
+                    retimed[key] = outcome
+                else:
+                    retimed[key].reason += f'; relaxed ({note}): {outcome.reason}'
+        failed = [key for key in missing if retimed[key].trajectory is None]
+        for key in failed:
+            dropped[key[0]] = retimed[key].reason
+        sequence = [key for key in sequence if key not in failed]
+        clock = time.perf_counter()
+        for index, _ in failed:
             if spares.get(index) and not (budget > 0 and time.monotonic() - started >= budget):
                 spare = spares[index].pop(0)
                 spares[spare] = spares.pop(index)
                 promoted.append(spare)
-                live.append(spare)
-    chosen = [retimed[key] for key in keys]
+                _insert(sequence, candidates, spare, settings.home)
+        order_ms += (time.perf_counter() - clock) * 1e3
+    chosen = [retimed[key] for key in sequence]
+    paths = [outcome.path for outcome in chosen]
     return Retimed(
-        indices=indices, flipped=flags, paths=[outcome.path for outcome in chosen],
-        trajectories=[outcome.trajectory for outcome in chosen], transit=transit,
-        order_ms=order_ms, dropped=sorted(dropped.items()),
-        relaxed=[(key[0], retimed[key].relaxed) for key in keys if retimed[key].relaxed],
+        indices=np.array([index for index, _ in sequence], dtype=np.int64),
+        flipped=np.array([flip for _, flip in sequence], dtype=bool), paths=paths,
+        trajectories=[outcome.trajectory for outcome in chosen],
+        transit=_transit(paths, settings.home), order_ms=order_ms,
+        dropped=sorted(dropped.items()),
+        relaxed=[(key[0], retimed[key].relaxed) for key in sequence if retimed[key].relaxed],
         promoted=promoted)

@@ -168,7 +168,7 @@ class PlannerClient:
                         f'{self.planner.output()[-3000:]}')
                 self.condition.wait(min(remaining, 0.1))
 
-    def wait_ready(self, timeout=60.0):
+    def wait_ready(self, timeout=120.0):
         """Wait until the planner's replan service is available."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
@@ -294,6 +294,61 @@ class PlannerClient:
 
     def close(self):
         """Shut the client down (context first, so the spinning thread returns)."""
+        import rclpy
+
+        rclpy.try_shutdown(context=self.context)
+        self._spinner.join(timeout=5.0)
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+
+
+class ReplanCaller:
+    """
+    Only a ``replan`` client, in its own context and executor thread.
+
+    :class:`PlannerClient` deserialises every output of the planner in Python on one
+    executor thread; under a burst of large plans that delays its own service responses.
+    Answer times of the node are measured with this one instead.
+    """
+
+    def __init__(self, planner):
+        """Create the client node for ``planner``'s replan service."""
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        from std_srvs.srv import Trigger
+
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(f'caller_{uuid.uuid4().hex[:8]}', context=self.context)
+        self.client = self.node.create_client(Trigger, planner.topic('replan'))
+        self._trigger = Trigger
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._spinner = threading.Thread(target=self._spin, daemon=True)
+        self._spinner.start()
+        assert self.client.wait_for_service(timeout_sec=30.0), 'no replan service'
+
+    def _spin(self):
+        from rclpy.executors import ExternalShutdownException
+
+        try:
+            self.executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    def call(self, timeout=60.0):
+        """Call replan; return ``(seconds to the answer, response)``."""
+        future = self.client.call_async(self._trigger.Request())
+        done = threading.Event()
+        future.add_done_callback(lambda _: done.set())
+        started = time.monotonic()
+        assert done.wait(timeout), f'replan not answered within {timeout} s'
+        return time.monotonic() - started, future.result()
+
+    def close(self):
+        """Shut the caller down."""
         import rclpy
 
         rclpy.try_shutdown(context=self.context)

@@ -369,6 +369,24 @@ def test_coordinates_beyond_float32_refused():
     assert decode_cloud(encode_cloud(box * 1e30, dtype=np.float64)).shape == (500, 3)
 
 
+def test_signalling_nan_bytes_decode_silently():
+    """Signalling-NaN bit patterns (as random bytes produce) are dropped without a warning."""
+    import warnings
+
+    for datatype, pattern, size in ((F32, '<I', 0x7F800001), (F64, '<Q', 0x7FF0000000000001)):
+        width = 4 if datatype == F32 else 8
+        rows = _rows(6, seed=11)
+        msg = pack_cloud(rows, [('x', 0, datatype), ('y', width, datatype),
+                                ('z', 2 * width, datatype)], 3 * width)
+        data = bytearray(msg.data)
+        struct.pack_into(pattern, data, 3 * width * 2, size)  # row 2's x
+        msg.data = bytes(data)
+        with warnings.catch_warnings():
+            warnings.simplefilter('error')
+            points = decode_cloud(msg)
+        assert len(points) == 5 and np.isfinite(points).all()
+
+
 @settings(max_examples=600, deadline=None, suppress_health_check=list(HealthCheck),
           database=None)
 @seed(14)

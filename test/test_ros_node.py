@@ -16,7 +16,7 @@ from foldpath_ros.data.surface import sample_surface
 from foldpath_ros.planner import Planner, PlannerSettings
 from foldpath_ros.ros.cloud import decode_cloud, encode_cloud
 from foldpath_ros.ros.messages import spray_message, spray_windows
-from hypothesis import given, HealthCheck, settings, strategies as st
+from hypothesis import given, HealthCheck, seed, settings, strategies as st
 import numpy as np
 import pytest
 from ros_harness import PlannerClient, PlannerProcess
@@ -295,6 +295,7 @@ def test_fuzz_live_node(nodes, part_points):
 
     @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck),
               database=None)
+    @seed(14)
     @given(_fuzz_clouds())
     def send(msg):
         msg.header.frame_id = 'fuzz'
@@ -313,13 +314,16 @@ def test_fuzz_live_node(nodes, part_points):
     response = client.replan()
     assert response.success, response.message
     assert nodes['manual'].planner.alive()
+    log = nodes['manual'].planner.output()
+    assert 'RuntimeWarning' not in log and 'Traceback' not in log, log[-3000:]
 
 
 def test_diagnostics_report(nodes):
     """Diagnostics name the node and carry latency, stage timings and rejection counts."""
     values = nodes['auto'].diagnostics(lambda v: 'last latency ms' in v)
     for key in ('clouds received', 'clouds dropped (newer arrived)', 'clouds rejected',
-                'plans', 'last plan id', 'last network ms', 'last retime ms', 'last total ms',
+                'clouds lost in transport', 'plans', 'last plan id', 'last network ms',
+                'last smooth ms', 'last retime ms', 'last total ms', 'last plan dropped paths',
                 'model'):
         assert key in values, key
     assert float(values['last latency ms']) > 0

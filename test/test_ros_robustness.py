@@ -23,7 +23,7 @@ from foldpath_ros.ros.diagnostics import KEYS, STAGES
 from foldpath_ros.ros.messages import plan_id_of
 import numpy as np
 import pytest
-from ros_harness import PlannerClient, PlannerProcess, REPO
+from ros_harness import PlannerClient, PlannerProcess, ReplanCaller, REPO
 
 pytestmark = pytest.mark.slow
 
@@ -50,7 +50,7 @@ def checkpoint(tmp_path_factory):
 
 @pytest.fixture(scope='module')
 def manual(checkpoint):
-    """A replan-only node started with ``max_jerk:=50`` (an integer for a double)."""
+    """Start a replan-only node with ``max_jerk:=50`` (an integer for a double)."""
     process = PlannerProcess(checkpoint, {'cloud_reliability': 'reliable',
                                           'confidence_threshold': 0.0, 'auto_plan': 'false',
                                           'max_jerk': 50})
@@ -277,7 +277,7 @@ def test_shutdown_in_the_middle_of_a_plan_is_quiet_and_quick(small_random, part_
         process.interrupt()
     log = process.output()
     assert code == 0, log[-2000:]
-    assert elapsed < 3.5, elapsed
+    assert elapsed < 4.5, elapsed  # the exit watchdog fires at 3 s
     for text in ('internal error', 'RCLError', 'Traceback', 'context is invalid'):
         assert text not in log, log[-2000:]
     print(f'retime_workers {workers}: stopped {elapsed:.2f} s after SIGINT')
@@ -297,7 +297,7 @@ def test_help_prints_usage_and_exits_0():
     for name in ('model_path', 'spray_speed', 'retime_plan_budget', 'duplicate_distance'):
         assert f'  {name} (' in result.stdout
     assert 'planner ready' not in result.stdout + result.stderr
-    assert time.monotonic() - started < 20.0
+    assert time.monotonic() - started < 60.0  # an interpreter start on a loaded machine
 
 
 @pytest.mark.parametrize('name,expected', [
@@ -363,3 +363,54 @@ def test_scanner_recipe_is_the_documented_profile():
     sizes = [int(node.text) for node in root.iter(f'{namespace}segment_size')]
     assert sizes == [64 * 2 ** 20]
     assert 'scanner_fastdds.xml' in (REPO / 'msg_docs' / 'planner_node.md').read_text()
+
+
+def test_replan_answered_within_the_bound_during_a_burst(small_random, part_points):
+    """
+    A slow poor model and a burst of clouds: each replan within 2 plan bounds, cuts said.
+
+    (Small messages on purpose: this client deserialises every output in Python, and long
+    trajectories would delay its own service responses, not the node's.)
+    """
+    import threading
+
+    budget = 0.5
+    process = PlannerProcess(small_random, {
+        'cloud_reliability': 'reliable', 'confidence_threshold': 0.0,
+        'duplicate_distance': 0.0, 'path_smoothing': 0.0, 'num_waypoints': 1000,
+        'retime_plan_budget': budget, 'retime_path_budget': budget})
+    client = PlannerClient(process)
+    answers = []
+    caller = None
+    try:
+        client.wait_ready()
+        client.wait_subscribed()
+        client.wait_for(lambda: 'warm-up plan done' in process.output(), 90.0, 'warm-up')
+        caller = ReplanCaller(process)
+
+        def call():
+            for _ in range(3):
+                time.sleep(0.7)
+                answers.append(caller.call())
+        thread = threading.Thread(target=call)
+        thread.start()
+        for _ in range(8):
+            client.publish(_cloud(part_points))
+            time.sleep(0.25)
+        thread.join()
+        values = client.diagnostics(lambda v: 'last retime ms' in v)
+    finally:
+        if caller is not None:
+            caller.close()
+        client.close()
+        assert process.interrupt() == 0
+    # Bound: 2 x (network + retime_plan_budget) + message building; the network and the
+    # rest of a plan took well under 0.5 s here, 2 s of slack for the loaded test machine.
+    bound = 2 * (budget + 0.5) + 2.0
+    print('replan answers during the burst (s): '
+          + ', '.join(f'{seconds:.2f}' for seconds, _ in answers))
+    assert len(answers) == 3 and all(response.success for _, response in answers), answers
+    assert max(seconds for seconds, _ in answers) < bound, answers
+    assert float(values['last retime ms']) < 1000 * (budget + 0.5)
+    assert 'retime_plan_budget' in values['last plan drop reasons'] or int(
+        values['last plan dropped paths']) == 0

@@ -119,12 +119,15 @@ def decode_cloud(msg, max_points=MAX_CLOUD_POINTS):
         rows = cols = None
 
     points = np.empty((count if rows is None else len(rows), 3), np.float64)  # (M, 3)
-    for axis, name in enumerate(_XYZ):
-        offset, dtype = fields[name]
-        # A zero-copy (height, width) view of this coordinate inside the byte buffer.
-        view = np.ndarray((height, width), dtype=dtype, buffer=buffer, offset=offset,
-                          strides=(row_step, point_step))
-        points[:, axis] = view.reshape(-1) if rows is None else view[rows, cols]
+    # Signalling NaNs in the bytes raise 'invalid value' when cast to float64: they are
+    # dropped with the other non-finite points below, so the cast stays silent.
+    with np.errstate(invalid='ignore', over='ignore'):
+        for axis, name in enumerate(_XYZ):
+            offset, dtype = fields[name]
+            # A zero-copy (height, width) view of this coordinate inside the byte buffer.
+            view = np.ndarray((height, width), dtype=dtype, buffer=buffer, offset=offset,
+                              strides=(row_step, point_step))
+            points[:, axis] = view.reshape(-1) if rows is None else view[rows, cols]
     finite = np.isfinite(points).all(axis=1)
     if not finite.all():
         points = points[finite]

@@ -71,6 +71,15 @@ PROFILE = f"""<?xml version="1.0" encoding="UTF-8"?>
 _PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 
 
+def lost_clouds_hint(count):
+    """Return the node's warning for ``count`` clouds DDS reported lost on the way."""
+    return (f'{count} cloud(s) lost in transport so far (DDS message_lost; best effort drops '
+            "a sample it cannot deliver whole). A cloud larger than the publisher's Fast DDS "
+            f'shared-memory segment (512 KB by default) never arrives: give the scanner the '
+            f'profile {SCANNER_RECIPE}, or publish reliable with cloud_reliability:=reliable '
+            '(msg_docs/planner_node.md, "Large clouds")')
+
+
 def install_writer_profile(environ=os.environ):
     """Install the profile for Fast DDS unless configured otherwise; return its path or None."""
     middleware = environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')

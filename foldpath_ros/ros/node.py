@@ -25,9 +25,10 @@ from foldpath_ros.planner import (PlanCancelled, PlanInputError, Planner, Planne
                                   shipped_model_path)
 from foldpath_ros.ros import messages, parameters
 from foldpath_ros.ros.cloud import CloudError, decode_cloud, MAX_CLOUD_POINTS
-from foldpath_ros.ros.dds_profile import install_writer_profile, SCANNER_RECIPE
+from foldpath_ros.ros.dds_profile import install_writer_profile, lost_clouds_hint
 from foldpath_ros.ros.diagnostics import drop_summary, planner_status
-from foldpath_ros.ros.parameters import RELIABILITIES, SPECS, valid_frame_id
+from foldpath_ros.ros.parameters import (RELIABILITIES, SETTINGS_PARAMETERS, SPECS,
+                                         valid_frame_id)
 from nav_msgs.msg import Path as PathMessage
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -43,14 +44,10 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-# Parameters that map one-to-one onto PlannerSettings fields.
-_SETTINGS_PARAMETERS = (
-    'confidence_threshold', 'max_paths', 'num_waypoints', 'input_points', 'nozzle_axis',
-    'tcp_standoff', 'spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
-    'max_angular_acceleration', 'control_period', 'path_smoothing', 'retime_workers',
-    'duplicate_distance', 'retime_path_budget', 'retime_plan_budget', 'relax_retime')
 # Longest wait (s) for the worker thread at shutdown (a network forward cannot be cut).
 STOP_TIMEOUT = 3.0
+# The process exits at the latest this long (s) after a stop begins (see _run).
+EXIT_WATCHDOG = 3.0
 # At most one 'clouds lost in transport' warning per this many seconds.
 LOST_WARNING_PERIOD = 10.0
 
@@ -166,7 +163,7 @@ class PlannerNode(Node):
         self._declare('frame_id', '')
         self._declare('retime_workers', 0)
         self._declare('replan_timeout', 60.0)
-        for name in _SETTINGS_PARAMETERS:
+        for name in SETTINGS_PARAMETERS:
             if not self.has_parameter(name):
                 self._declare(name, getattr(defaults, name))
         self.add_pre_set_parameters_callback(parameters.pre_set)
@@ -192,7 +189,7 @@ class PlannerNode(Node):
 
     def _settings(self, overrides=None):
         """Return PlannerSettings from the current parameters (plus ``overrides``)."""
-        values = {name: self.get_parameter(name).value for name in _SETTINGS_PARAMETERS}
+        values = {name: self.get_parameter(name).value for name in SETTINGS_PARAMETERS}
         values.update(overrides or {})
         return PlannerSettings(**values)
 
@@ -203,7 +200,7 @@ class PlannerNode(Node):
             reason = parameters.range_violation(self, parameter)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
-            if parameter.name in _SETTINGS_PARAMETERS:
+            if parameter.name in SETTINGS_PARAMETERS:
                 overrides[parameter.name] = parameter.value
             elif parameter.name == 'frame_id' and parameter.value:
                 reason = valid_frame_id(parameter.value)
@@ -231,12 +228,7 @@ class PlannerNode(Node):
         now = time.monotonic()
         if now - self._lost_warned_at >= LOST_WARNING_PERIOD:
             self._lost_warned_at = now
-            self.get_logger().warning(
-                f'{event.total_count} cloud(s) lost in transport so far (DDS message_lost; '
-                'best effort drops a sample it cannot deliver whole). A cloud larger than the '
-                "publisher's Fast DDS shared-memory segment (512 KB by default) never arrives: "
-                f'give the scanner the profile {SCANNER_RECIPE}, or publish reliable with '
-                'cloud_reliability:=reliable (msg_docs/planner_node.md, "Large clouds")')
+            self.get_logger().warning(lost_clouds_hint(event.total_count))
 
     def _on_replan(self, request, response):
         del request
@@ -481,12 +473,23 @@ def _run(args):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        # Whatever hangs on the way out (a middleware thread, a process pool's manager on a
+        # heavily loaded machine), the process ends within EXIT_WATCHDOG seconds of the stop.
+        watchdog = threading.Timer(EXIT_WATCHDOG, _exit_now)
+        watchdog.daemon = True
+        watchdog.start()
         node.stop()
         parallel.shutdown(terminate=True)
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _exit_now():
+    print(f'[planner] shutdown took over {EXIT_WATCHDOG:g} s; exiting', file=sys.stderr,
+          flush=True)
+    os._exit(0)
 
 
 if __name__ == '__main__':

@@ -77,6 +77,12 @@ PARAMETERS = (
          0.1, 3600.0),
 )
 SPECS = {spec.name: spec for spec in PARAMETERS}
+#: Parameters that map one-to-one onto PlannerSettings fields.
+SETTINGS_PARAMETERS = (
+    'confidence_threshold', 'max_paths', 'num_waypoints', 'input_points', 'nozzle_axis',
+    'tcp_standoff', 'spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
+    'max_angular_acceleration', 'control_period', 'path_smoothing', 'retime_workers',
+    'duplicate_distance', 'retime_path_budget', 'retime_plan_budget', 'relax_retime')
 DOUBLES = frozenset(spec.name for spec in PARAMETERS if spec.kind == 'double')
 
 
