@@ -19,6 +19,8 @@ import numpy as np
 
 # Points per path compared by the duplicate test (uniform in arc length).
 COMPARE_POINTS = 32
+# Pieces of a split path shorter than this (m) are not painted.
+MIN_PIECE_LENGTH = 0.01
 
 
 @dataclass
@@ -43,6 +45,10 @@ class Retimed:
     relaxed: list = field(default_factory=list)
     # Duplicates tried in place of a stroke whose first prediction did not retime.
     promoted: list = field(default_factory=list)
+    # Candidate index of each executed path (a piece of a split path: its parent's).
+    origins: np.ndarray = None
+    # (candidate index, pieces) of paths split where the spray direction flips.
+    split: list = field(default_factory=list)
 
 
 def _resampled(path):
@@ -86,6 +92,26 @@ def _transit(paths, home):
     return total
 
 
+def split_at_flips(path, max_step):
+    """
+    Return the pieces of ``path`` ``(T, 6)`` between spray-direction flips (> ``max_step`` rad).
+
+    A network path sometimes turns its spray direction over between two poses (it painted
+    two faces); the retimer refuses such a path whole, but each side is a paintable stroke.
+    Pieces shorter than :data:`MIN_PIECE_LENGTH` or with fewer than 2 poses are left out.
+    """
+    directions = path[:, 3:] / np.maximum(np.linalg.norm(path[:, 3:], axis=1, keepdims=True),
+                                          1e-12)
+    cosines = np.einsum('ij,ij->i', directions[1:], directions[:-1])  # (T-1,)
+    cuts = np.flatnonzero(cosines < np.cos(max_step)) + 1
+    pieces = []
+    for piece in np.split(path, cuts):
+        length = float(np.linalg.norm(np.diff(piece[:, :3], axis=0), axis=1).sum())
+        if len(piece) >= 2 and length >= MIN_PIECE_LENGTH:
+            pieces.append(piece.copy())
+    return pieces
+
+
 def _insert(sequence, candidates, index, home):
     """Insert candidate ``index`` where (and in the direction) it adds the least transit."""
     path = candidates[index]
@@ -123,7 +149,11 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
     from foldpath_ros.ordering import order_paths
     from foldpath_ros.parallel import Outcome, retime_many, RELAX_DEVIATION
     from foldpath_ros.path_filter import smooth_path
+    from foldpath_ros.retime import MAX_DIRECTION_STEP
 
+    candidates = list(candidates)
+    origins = {}  # piece index -> the candidate it was split from
+    split = []
     limits = settings.retime_limits()
     relax = 2.0 * max(settings.path_smoothing, 0.01) if settings.relax_retime else 0.0
     looser = replace(limits, max_deviation=RELAX_DEVIATION * limits.max_deviation)
@@ -173,10 +203,20 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
                 else:
                     retimed[key].reason += f'; relaxed ({note}): {outcome.reason}'
         failed = [key for key in missing if retimed[key].trajectory is None]
-        for key in failed:
-            dropped[key[0]] = retimed[key].reason
         sequence = [key for key in sequence if key not in failed]
         clock = time.perf_counter()
+        for key in failed:
+            pieces = []
+            if 'spray direction turns' in retimed[key].reason:
+                pieces = split_at_flips(retimed[key].path, MAX_DIRECTION_STEP)
+            if len(pieces) < 1:
+                dropped[origins.get(key[0], key[0])] = retimed[key].reason
+                continue
+            split.append((origins.get(key[0], key[0]), len(pieces)))
+            for piece in pieces:
+                origins[len(candidates)] = origins.get(key[0], key[0])
+                candidates.append(piece)
+                _insert(sequence, candidates, len(candidates) - 1, settings.home)
         for index, _ in failed:
             if spares.get(index) and not (budget > 0 and time.monotonic() - started >= budget):
                 spare = spares[index].pop(0)
@@ -186,11 +226,16 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
         order_ms += (time.perf_counter() - clock) * 1e3
     chosen = [retimed[key] for key in sequence]
     paths = [outcome.path for outcome in chosen]
+    executed = {origins.get(index, index) for index, _ in sequence}
+    dropped = {index: reason for index, reason in dropped.items() if index not in executed}
     return Retimed(
+        origins=np.array([origins.get(index, index) for index, _ in sequence], dtype=np.int64),
+        split=split,
         indices=np.array([index for index, _ in sequence], dtype=np.int64),
         flipped=np.array([flip for _, flip in sequence], dtype=bool), paths=paths,
         trajectories=[outcome.trajectory for outcome in chosen],
         transit=_transit(paths, settings.home), order_ms=order_ms,
         dropped=sorted(dropped.items()),
-        relaxed=[(key[0], retimed[key].relaxed) for key in sequence if retimed[key].relaxed],
+        relaxed=[(origins.get(key[0], key[0]), retimed[key].relaxed) for key in sequence
+                 if retimed[key].relaxed],
         promoted=promoted)

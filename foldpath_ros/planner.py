@@ -403,7 +403,8 @@ class Planner:
                    for index, of, gap in duplicates if index not in result.promoted]
         dropped += [{'query': int(keep[index]), 'reason': reason}
                     for index, reason in result.dropped]
-        indices, flags, transit = result.indices, result.flipped, result.transit
+        # A piece of a split path stands for its parent's query (same confidence).
+        indices, flags, transit = result.origins, result.flipped, result.transit
         ordered, trajectories = result.paths, result.trajectories
         clock.lap('retime')
         order_ms = result.order_ms
@@ -436,6 +437,8 @@ class Planner:
                         dropped_paths=sorted(dropped, key=lambda d: d['query']),
                         relaxed_paths=[{'query': int(keep[index]), 'relaxed': note}
                                        for index, note in result.relaxed],
+                        split_paths=[{'query': int(keep[index]), 'pieces': pieces}
+                                     for index, pieces in result.split],
                         size_warning=size_warning,
                         canonical_yaw_deg=float(np.degrees(np.arctan2(rotation[1, 0],
                                                                       rotation[0, 0])))),

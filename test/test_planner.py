@@ -414,3 +414,26 @@ def test_model_file_errors_name_the_file(tmp_path, checkpoint):
     weights.write_bytes(checkpoint.read_bytes())
     with pytest.raises(CheckpointError, match=r'config .*nojson\.json is missing'):
         Planner.from_checkpoint(weights)
+
+
+def test_a_path_whose_spray_direction_flips_is_split_not_dropped():
+    """Two faces in one prediction (direction +z, then -z): retimed as two strokes."""
+    from foldpath_ros.plan_retime import order_and_retime, split_at_flips
+    from foldpath_ros.retime import retime_path
+
+    path = _stroke(count=80)
+    path[40:, 5] = -1.0  # the second half sprays the other face
+    with pytest.raises(ValueError, match='spray direction turns 180 deg'):
+        retime_path(path)
+    pieces = split_at_flips(path, np.radians(135.0))
+    assert [len(piece) for piece in pieces] == [40, 40]
+    settings = PlannerSettings(control_period=0.01)
+    other = _stroke(offset=0.1)
+    result = order_and_retime([other, path], [0, 1], settings, workers=1)
+    assert sorted(result.origins.tolist()) == [0, 1, 1] and result.split == [(1, 2)]
+    assert not result.dropped and all(t is not None for t in result.trajectories)
+    for piece in result.paths:
+        assert np.ptp(piece[:, 5]) == 0.0  # each piece sprays one face
+    expected = np.linalg.norm(result.paths[0][0, :3] - np.zeros(3)) + sum(
+        np.linalg.norm(a[-1, :3] - b[0, :3]) for a, b in zip(result.paths, result.paths[1:]))
+    assert result.transit == pytest.approx(expected)

@@ -29,6 +29,20 @@ def drop_summary(dropped):
     return '; '.join(f"query {entry['query']}: {entry['reason']}" for entry in dropped)
 
 
+def plan_summary(plan, latency_ms):
+    """Return the one-line summary of a plan (log, diagnostics message, ``replan`` answer)."""
+    message = (f'plan {plan.plan_id}: {plan.num_paths} paths in {latency_ms:.0f} ms (network '
+               f'{plan.timings["network"]:.0f} ms, retime {plan.timings["retime"]:.0f} ms)')
+    split = plan.extras.get('split_paths', [])
+    if split:
+        message += '; split ' + ', '.join(
+            f"query {entry['query']} into {entry['pieces']}" for entry in split)
+    dropped = plan.extras.get('dropped_paths', [])
+    if dropped:
+        message += f'; dropped {len(dropped)}: {drop_summary(dropped)}'
+    return message
+
+
 def planner_status(name, level, message, hardware_id, stats, rejections, last_rejection,
                    plan, model, device):
     """Return the ``DiagnosticStatus`` of the node (see the module docstring for the keys)."""

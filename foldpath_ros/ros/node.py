@@ -26,7 +26,7 @@ from foldpath_ros.planner import (PlanCancelled, PlanInputError, Planner, Planne
 from foldpath_ros.ros import messages, parameters
 from foldpath_ros.ros.cloud import CloudError, decode_cloud, MAX_CLOUD_POINTS
 from foldpath_ros.ros.dds_profile import install_writer_profile, lost_clouds_hint
-from foldpath_ros.ros.diagnostics import drop_summary, planner_status
+from foldpath_ros.ros.diagnostics import plan_summary, planner_status
 from foldpath_ros.ros.parameters import (RELIABILITIES, SETTINGS_PARAMETERS, SPECS,
                                          valid_frame_id)
 from nav_msgs.msg import Path as PathMessage
@@ -373,11 +373,7 @@ class PlannerNode(Node):
         plan.extras['latency_ms'] = latency
         self._last_plan = plan
         self._stats['planned'] += 1
-        message = (f'plan {plan_id}: {plan.num_paths} paths in {latency:.0f} ms (network '
-                   f'{plan.timings["network"]:.0f} ms, retime {plan.timings["retime"]:.0f} ms)')
-        dropped = plan.extras.get('dropped_paths', [])
-        if dropped:
-            message += f'; dropped {len(dropped)}: {drop_summary(dropped)}'
+        message = plan_summary(plan, latency)
         self._status = (DiagnosticStatus.OK, message)
         self.get_logger().info(message)
         if plan.extras.get('size_warning'):
