@@ -49,7 +49,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     curves = {}
     for spec in args.runs:
-        label, sep, folder = spec.partition('=')
+        label, sep, folder = spec.rpartition('=')
         if not sep:
             label, folder = Path(spec).name, spec
         if not (Path(folder) / 'metrics.jsonl').is_file():
