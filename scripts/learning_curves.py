@@ -46,6 +46,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[1])
     parser.add_argument('runs', nargs='+', metavar='LABEL=RUN_DIR')
     parser.add_argument('--out', type=Path, help='PNG to write')
+    parser.add_argument('--max-minutes', type=float, default=None,
+                        help='only the evaluations within this many training minutes')
     args = parser.parse_args(argv)
     curves = {}
     for spec in args.runs:
@@ -55,7 +57,8 @@ def main(argv=None):
         if not (Path(folder) / 'metrics.jsonl').is_file():
             print(f'{folder}: no metrics.jsonl (not a run folder)', file=sys.stderr)
             return 2
-        curves[label] = curve(folder)
+        curves[label] = [r for r in curve(folder)
+                         if args.max_minutes is None or r['minutes'] <= args.max_minutes]
     print('| run | step | parts seen | train min | position | orientation | F-proxy | '
           'recall@0.5 |')
     print('|---|---|---|---|---|---|---|---|')
