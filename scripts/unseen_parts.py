@@ -34,7 +34,7 @@ def box_mesh(size):
 
 def faces_painted(paths, rotation):
     """Return ``{face: number of paths}``, faces named in the box's own (unturned) frame."""
-    counts = {name: 0 for name in FACES}
+    counts = dict.fromkeys(FACES, 0)
     for path in paths:
         direction = path[:, 3:].mean(axis=0) @ rotation  # back into the box's frame
         name = max(FACES, key=lambda face: float(np.dot(direction, FACES[face])))
