@@ -59,15 +59,15 @@ def _hull(xy):
     return xy[hull.vertices]
 
 
-def footprint_axes_angle(xy):
+def footprint_axes_angle(xy, hull=None):
     """
     Return the angle in ``[0, π/2)`` of the footprint's minimum-area rectangle's edges.
 
-    ``xy`` ``(M, 2)``. Falls back to the principal axis when the hull is degenerate (all
+    ``xy`` ``(M, 2)``; ``hull``: its convex hull vertices when the caller has them (None: a
+    degenerate footprint). Falls back to the principal axis when the hull is degenerate (all
     points on a line) and to 0 when the points have no horizontal spread at all.
     """
     xy = np.asarray(xy, dtype=np.float64)
-    hull = _hull(xy) if len(xy) >= 3 else None
     if hull is None:
         centred = xy - xy.mean(axis=0)
         covariance = centred.T @ centred
@@ -100,8 +100,8 @@ def canonical_yaw(points, tie_tolerance=TIE_TOLERANCE, offset_threshold=OFFSET_T
     if not np.isfinite(points).all():
         raise ValueError('canonical_yaw: points must be finite')
     xy = points[:, :2]
-    base = footprint_axes_angle(xy)
     hull = _hull(xy) if len(xy) >= 3 else None
+    base = footprint_axes_angle(xy, hull)
     outline = xy if hull is None else hull
     candidates = []
     for k in range(4):
@@ -156,14 +156,13 @@ def to_canonical(item):
     Return a copy of a data-set item turned into its canonical pose (see :func:`make_item`).
 
     ``'points'`` and every path are rotated; the rotation is stored as ``'rotation'``
-    (``(3, 3)``, canonical = original @ R.T), composed with any rotation already there.
+    (``(3, 3)``, canonical = original @ R.T) for :func:`from_canonical`.
     """
     rotation = canonical_rotation(item['points'])
     out = dict(item)
     out['points'] = rotate_poses(item['points'], rotation)
     out['paths'] = [rotate_poses(path, rotation) for path in item['paths']]
-    previous = item.get('rotation')
-    out['rotation'] = rotation if previous is None else rotation @ np.asarray(previous)
+    out['rotation'] = rotation
     return out
 
 

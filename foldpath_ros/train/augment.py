@@ -22,6 +22,7 @@ augmentation is a pure function of ``(seed, step, index)``: exact resume needs n
 from dataclasses import dataclass
 import math
 
+from foldpath_ros.data.canonical import rotation_z
 import numpy as np
 
 
@@ -70,12 +71,6 @@ def _apply_linear(item, matrix):
         paths.append(np.concatenate([positions, directions], axis=-1).astype(path.dtype))
     out['paths'] = paths
     return out
-
-
-def rotation_z(angle):
-    """Return the ``(3, 3)`` rotation about +z by ``angle`` radians."""
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rotate_z(item, angle):
