@@ -25,6 +25,7 @@ Nothing here imports ROS; the node in ``foldpath_ros.ros.node`` is a thin adapte
 Bad input raises :class:`PlanInputError` (a ``ValueError``) saying what is wrong.
 """
 from dataclasses import dataclass, field
+import math
 from pathlib import Path
 import time
 import uuid
@@ -338,7 +339,7 @@ class Planner:
         """
         import torch
 
-        from foldpath_ros.data.canonical import canonical_rotation, from_canonical
+        from foldpath_ros.data.canonical import canonical_yaw, from_canonical, rotation_z
         from foldpath_ros.model.pointnet2 import farthest_point_sample
         from foldpath_ros.ordering import estimate_cell_time
         from foldpath_ros.path_filter import smooth_path
@@ -360,7 +361,8 @@ class Planner:
         centre = cloud.mean(axis=0)  # (3,)
         scale = self.normalization_scale
         normalised = (cloud - centre) / scale  # (M, 3)
-        rotation = canonical_rotation(normalised) if self.canonical_pose else np.eye(3)
+        yaw = canonical_yaw(normalised) if self.canonical_pose else 0.0
+        rotation = rotation_z(yaw)
         normalised = (normalised @ rotation.T).astype(np.float32)  # network frame
         clock.lap('normalise')
 
@@ -440,6 +442,5 @@ class Planner:
                         split_paths=[{'query': int(keep[index]), 'pieces': pieces}
                                      for index, pieces in result.split],
                         size_warning=size_warning,
-                        canonical_yaw_deg=float(np.degrees(np.arctan2(rotation[1, 0],
-                                                                      rotation[0, 0])))),
+                        canonical_yaw_deg=math.degrees(yaw)),
         )
