@@ -18,26 +18,23 @@ import sys
 
 def curve(run_dir):
     """Return the run's held-out records, each with ``samples`` and ``minutes`` added."""
+    import json
+
     from foldpath_ros.train.loop import read_metrics
 
-    records = read_metrics(Path(run_dir) / 'metrics.jsonl')
-    seconds, last_samples, last_step = 0.0, 0, 0
-    batch = None
+    run_dir = Path(run_dir)
+    batch = int(json.loads((run_dir / 'run_config.json').read_text())['train']['batch_size'])
+    seconds, last_samples = 0.0, 0
     out = []
-    for record in records:
+    for record in read_metrics(run_dir / 'metrics.jsonl'):
         if record.get('kind') == 'train':
             samples = int(record['samples_seen'])
             if record.get('samples_per_s'):
                 seconds += max(samples - last_samples, 0) / float(record['samples_per_s'])
-            step = int(record['step'])
-            if step > last_step:
-                batch = (samples - last_samples) / (step - last_step) if last_step else \
-                    samples / step
-            last_samples, last_step = samples, step
+            last_samples = samples
         elif record.get('kind') == 'eval':
-            step = int(record['step'])
-            samples = round(step * batch) if batch else last_samples
-            out.append(dict(record, samples=samples, minutes=seconds / 60.0))
+            out.append(dict(record, samples=int(record['step']) * batch,
+                            minutes=seconds / 60.0))
     return out
 
 
@@ -54,8 +51,10 @@ def main(argv=None):
         label, sep, folder = spec.rpartition('=')
         if not sep:
             label, folder = Path(spec).name, spec
-        if not (Path(folder) / 'metrics.jsonl').is_file():
-            print(f'{folder}: no metrics.jsonl (not a run folder)', file=sys.stderr)
+        needed = ('metrics.jsonl', 'run_config.json')
+        if not all((Path(folder) / name).is_file() for name in needed):
+            print(f'{folder}: no metrics.jsonl and run_config.json (not a run folder)',
+                  file=sys.stderr)
             return 2
         curves[label] = [r for r in curve(folder)
                          if args.max_minutes is None or r['minutes'] <= args.max_minutes]
