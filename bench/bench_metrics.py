@@ -94,6 +94,7 @@ def bench_coverage():
     """Time the coverage of one part at 10 paths x 384 poses."""
     from foldpath_ros.data import expert, parts
     from foldpath_ros.data.sampling import resample_path
+    from foldpath_ros.execution import retime_all
     from foldpath_ros.metrics import coverage
 
     part = parts.make_part('cuboids', 7)
@@ -102,7 +103,7 @@ def bench_coverage():
     paths = [resample_path(gts[k % len(gts)], s) for k in range(10)]
     start = time.perf_counter()
     mesh = coverage.PaintMesh(part.mesh)
-    trajectories, skipped = coverage.retime_paths(paths)
+    trajectories, skipped = retime_all(paths)
     retimed = time.perf_counter() - start
     start = time.perf_counter()
     film = coverage.simulate_thickness(mesh, trajectories)

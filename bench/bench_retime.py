@@ -81,7 +81,7 @@ def bench_retime(repeats):
     from ruckig import InputParameter, Ruckig, Trajectory
     from scipy.interpolate import splprep
 
-    from foldpath_ros.retime import RetimeLimits, retime_path
+    from foldpath_ros.execution import RetimeLimits, retime_path
 
     limits = RetimeLimits()
     clean = raster()
@@ -121,7 +121,7 @@ def bench_retime(repeats):
 
 def bench_ordering(repeats):
     """Print the ordering benchmark."""
-    from foldpath_ros.ordering import _legs, _nearest_neighbour, order_paths
+    from foldpath_ros.execution.ordering import _legs, _nearest_neighbour, order_paths
 
     generator = np.random.default_rng(3)
     paths = []

@@ -265,7 +265,7 @@ class Planner:
         rng = np.random.default_rng(0)
         sphere = rng.normal(size=(2 * settings.input_points, 3))  # (2P, 3)
         sphere *= self.normalization_scale / np.linalg.norm(sphere, axis=1, keepdims=True)
-        from foldpath_ros.parallel import warm_up
+        from foldpath_ros.execution.parallel import warm_up
 
         warm_up(settings.workers())
         return self.plan(sphere, settings.replace(max_paths=1))
@@ -341,9 +341,9 @@ class Planner:
 
         from foldpath_ros.data.canonical import canonical_yaw, from_canonical, rotation_z
         from foldpath_ros.model.pointnet2 import farthest_point_sample
-        from foldpath_ros.ordering import estimate_cell_time
-        from foldpath_ros.path_filter import smooth_path
-        from foldpath_ros.plan_retime import order_and_retime, suppress_duplicates
+        from foldpath_ros.execution import estimate_cell_time
+        from foldpath_ros.execution import smooth_path
+        from foldpath_ros.execution import order_and_retime, suppress_duplicates
 
         settings = self.resolved(settings)
         workers = settings.workers()

@@ -117,7 +117,7 @@ class PlannerSettings:
             raise ValueError(f'home must be 3 finite coordinates, got {self.home!r}')
         object.__setattr__(self, 'home', home)
         _check_int('max_fps_input', self.max_fps_input, 1)
-        from foldpath_ros.path_filter import check_sigma
+        from foldpath_ros.execution.path_filter import check_sigma
 
         check_sigma(self.path_smoothing, 'path_smoothing', maximum=1.0)
         _check_int('retime_workers', self.retime_workers, 0, 64)
@@ -131,7 +131,7 @@ class PlannerSettings:
 
     def retime_limits(self):
         """Return the ``retime.RetimeLimits`` these settings describe."""
-        from foldpath_ros.retime import RetimeLimits
+        from foldpath_ros.execution import RetimeLimits
 
         return RetimeLimits(
             spray_speed=self.spray_speed, max_acceleration=self.max_acceleration,
@@ -141,7 +141,7 @@ class PlannerSettings:
 
     def workers(self):
         """Return the number of retiming processes (``retime_workers``, 0 resolved)."""
-        from foldpath_ros.parallel import auto_workers
+        from foldpath_ros.execution import auto_workers
 
         return self.retime_workers or auto_workers()
 

@@ -1,9 +1,9 @@
-"""Tests for foldpath_ros.ordering: known optima, brute force, query order, bad input."""
+"""Tests for foldpath_ros.execution.ordering: known optima, brute force, query order, bad input."""
 
 import itertools
 import math
 
-from foldpath_ros.ordering import estimate_cell_time, ExecutionOrder, order_paths
+from foldpath_ros.execution.ordering import estimate_cell_time, ExecutionOrder, order_paths
 from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest

@@ -1,5 +1,6 @@
 """
-The arc-length low-pass applied to network paths before retiming (foldpath_ros.path_filter).
+The arc-length low-pass applied to network paths before retiming
+(foldpath_ros.execution.path_filter).
 
 Checked on constructed paths with known answers: a straight line is left alone, a clean
 raster loses at most the predicted ``sigma**2 / (2 r)`` at its U-turns, millimetre zigzag (the
@@ -7,8 +8,7 @@ shipped model's failure mode) is removed and the real retimer then drives the pa
 """
 import math
 
-from foldpath_ros.path_filter import smooth_path
-from foldpath_ros.retime import retime_path, RetimeLimits
+from foldpath_ros.execution import retime_path, RetimeLimits, smooth_path
 import numpy as np
 import pytest
 

@@ -278,7 +278,7 @@ def test_a_killed_retime_worker_does_not_lose_the_plan(planner, points):
     import os
     import signal
 
-    from foldpath_ros import parallel
+    from foldpath_ros.execution import parallel
 
     settings = planner.settings.replace(max_paths=4, retime_workers=2)
     reference = planner.plan(points, settings)
@@ -336,7 +336,7 @@ def _stroke(offset=0.0, noise=0.0, count=64, seed=0):
 
 def test_duplicate_strokes_suppressed_before_retiming():
     """Two predictions of one stroke (reversed, 3 mm noise): the less confident is dropped."""
-    from foldpath_ros.plan_retime import suppress_duplicates
+    from foldpath_ros.execution.plan_retime import suppress_duplicates
 
     first = _stroke()
     again = _stroke(noise=0.003, seed=1)[::-1]
@@ -352,8 +352,7 @@ def test_retime_budgets_bound_the_work_and_say_what_was_cut():
     """A per-path budget cuts a slow path; a plan budget cuts what is left; reasons named."""
     import time
 
-    from foldpath_ros.parallel import retime_many
-    from foldpath_ros.retime import RetimeLimits
+    from foldpath_ros.execution import retime_many, RetimeLimits
 
     limits = RetimeLimits(control_period=0.01)
     slow = [_stroke(noise=0.004, count=1500, seed=seed) for seed in range(6)]
@@ -371,8 +370,7 @@ def test_retime_budgets_bound_the_work_and_say_what_was_cut():
 
 def test_a_refused_path_is_relaxed_rather_than_dropped():
     """A noisy wave the retimer refuses as it comes retimes once smoothed (reported)."""
-    from foldpath_ros.parallel import retime_many
-    from foldpath_ros.retime import retime_path, RetimeError, RetimeLimits
+    from foldpath_ros.execution import retime_many, retime_path, RetimeError, RetimeLimits
 
     rng = np.random.default_rng(0)
     t = np.linspace(0.0, 1.0, 400)
@@ -418,8 +416,8 @@ def test_model_file_errors_name_the_file(tmp_path, checkpoint):
 
 def test_a_path_whose_spray_direction_flips_is_split_not_dropped():
     """Two faces in one prediction (direction +z, then -z): retimed as two strokes."""
-    from foldpath_ros.plan_retime import order_and_retime, split_at_flips
-    from foldpath_ros.retime import retime_path
+    from foldpath_ros.execution.plan_retime import order_and_retime, split_at_flips
+    from foldpath_ros.execution import retime_path
 
     path = _stroke(count=80)
     path[40:, 5] = -1.0  # the second half sprays the other face

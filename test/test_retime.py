@@ -1,8 +1,8 @@
-"""Tests for foldpath_ros.retime: limits, straight line, rasters, random paths, bad input."""
+"""Tests for foldpath_ros.execution.retime: limits, straight line, rasters, random paths, input."""
 
 import math
 
-from foldpath_ros.retime import retime_path, RetimeError, RetimeLimits, SPRAY_SPEED_BAND
+from foldpath_ros.execution import retime_path, RetimeError, RetimeLimits, SPRAY_SPEED_BAND
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest

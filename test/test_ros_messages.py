@@ -6,8 +6,8 @@ check the defining properties (nozzle axis = spray direction, tool x along the t
 right-handed orthonormal frames, no roll flip between consecutive poses).
 """
 from builtin_interfaces.msg import Time
+from foldpath_ros.execution import retime_path, RetimeLimits
 from foldpath_ros.planner import Plan, PlannerSettings
-from foldpath_ros.retime import retime_path, RetimeLimits
 from foldpath_ros.ros import cdr, messages
 from nav_msgs.msg import Path
 import numpy as np

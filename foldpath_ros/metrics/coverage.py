@@ -275,7 +275,7 @@ def deposition_stations(trajectory, model=SprayModel()):
     Parameters
     ----------
     trajectory
-        a :class:`foldpath_ros.retime.Trajectory` or a tuple ``(t (K,), positions (K, 3) m,
+        a :class:`foldpath_ros.execution.Trajectory` or a tuple ``(t (K,), positions (K, 3) m,
         directions (K, 3), spraying (K,) bool optional)``.
     model
         the :class:`SprayModel` (for ``step`` and ``standoff``).
@@ -463,37 +463,3 @@ def coverage(reference_thickness, predicted_thickness, face_areas, percentile=10
     return CoverageResult(coverage_percent=100.0 * covered_area / reference_area,
                           threshold=threshold, uniformity_cv=cv,
                           reference_area=reference_area, covered_area=covered_area)
-
-
-def retime_paths(paths, limits=None, fallback_deviation=0.02):
-    """
-    Retime paths (list of (K, 6) metres) with :func:`foldpath_ros.retime.retime_path`.
-
-    A path the retimer rejects with the given limits (default ``RetimeLimits()``) is retried
-    once with ``max_deviation`` relaxed to ``fallback_deviation`` metres (a coarsely sampled
-    U-turn can make the smoothed path stray a few millimetres more than the default 5 mm); a
-    path that still fails (too short, degenerate) is skipped and counted.
-
-    Returns
-    -------
-    ``(trajectories, skipped)``: the list of Trajectory objects and how many were skipped.
-
-    """
-    import dataclasses
-
-    from foldpath_ros import retime
-    limits = limits or retime.RetimeLimits()
-    relaxed = dataclasses.replace(limits, max_deviation=max(limits.max_deviation,
-                                                            fallback_deviation))
-    trajectories, skipped = [], 0
-    for path in paths:
-        path = np.asarray(path, dtype=np.float64)
-        for attempt in (limits, relaxed):
-            try:
-                trajectories.append(retime.retime_path(path, attempt))
-                break
-            except ValueError:
-                continue
-        else:
-            skipped += 1
-    return trajectories, skipped

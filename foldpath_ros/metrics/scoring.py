@@ -16,21 +16,22 @@ For each category of the data set, for the samples of a split (``test`` by defau
   such samples is reported.
 - Coverage (:mod:`.coverage`): per sample, the expert paths and the predictions above the
   threshold (the predictions low-pass filtered first, ``path_smoothing``, as the planner
-  does before it retimes), each retimed by :func:`foldpath_ros.retime.retime_path` with
-  default limits
-  (:func:`.coverage.retime_paths`: one retry with a relaxed deviation bound; predicted paths
-  that still cannot be retimed paint nothing and are counted as ``retime_skipped``) and
-  simulated on the part's mesh; coverage % and thickness CV averaged over samples.
+  does before it retimes), each retimed with default limits
+  (:func:`foldpath_ros.execution.retime_all`: one retry with a relaxed deviation bound;
+  predicted paths that still cannot be retimed paint nothing and are counted as
+  ``retime_skipped``) and simulated on the part's mesh; coverage % and thickness CV averaged
+  over samples.
 """
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
 
+from foldpath_ros.execution import retime_all, smooth_path
+from foldpath_ros.execution.path_filter import check_sigma
 from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
 from foldpath_ros.metrics.predictions import read_prediction
-from foldpath_ros.path_filter import check_sigma, smooth_path
 import numpy as np
 
 
@@ -59,7 +60,7 @@ class ScoreOptions:
     # Keep per-sample films and paths for this many samples per category (figures).
     keep_samples: int = 3
     # Low-pass (m) applied to the predicted paths before they are retimed for coverage, as
-    # the planner does (foldpath_ros.path_filter, PlannerSettings.path_smoothing); the
+    # the planner does (foldpath_ros.execution.path_filter, PlannerSettings.path_smoothing); the
     # expert's reference film uses its paths as they are. 0: the raw predictions.
     path_smoothing: float = 0.015
 
@@ -173,8 +174,8 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         keep_detail = index < options.keep_samples
         if do_coverage:
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
-            reference_traj, _ = paint.retime_paths(sample.paths)
-            predicted_traj, skipped = paint.retime_paths(
+            reference_traj, _ = retime_all(sample.paths)
+            predicted_traj, skipped = retime_all(
                 [smooth_path(prediction.paths[k], options.path_smoothing) for k in keep])
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)

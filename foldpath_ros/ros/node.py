@@ -20,7 +20,7 @@ import time
 import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from foldpath_ros import parallel
+from foldpath_ros.execution import parallel
 from foldpath_ros.planner import (PlanCancelled, PlanInputError, Planner, PlannerSettings,
                                   shipped_model_path)
 from foldpath_ros.ros import messages, parameters

@@ -5,7 +5,9 @@ Retiming is pure Python and numpy around ruckig (one 1-DoF call per speed zone):
 GIL, so threads do not help, and a plan's paths are independent. :func:`retime_all` sends
 them to a process pool of ``workers`` processes and returns the results in input order,
 identical to retiming them one after another in this process (same function, same inputs;
-the :class:`~foldpath_ros.retime.Trajectory` objects come back pickled).
+the :class:`~foldpath_ros.execution.limits.Trajectory` objects come back pickled).
+:func:`retime_all` is the simple form for offline use (evaluation, benchmarks): the
+trajectories of the paths that retime, and how many did not.
 
 The pools are shared by every ``Planner`` in the process (one per worker count), created on
 first use with the ``spawn`` start method -- the node has DDS threads, and forking a process
@@ -25,6 +27,9 @@ import threading
 import time
 
 from foldpath_ros.data.sampling import arc_length
+from foldpath_ros.execution.limits import RetimeLimits
+from foldpath_ros.execution.path_filter import smooth_path
+from foldpath_ros.execution.retime import retime_path
 import numpy as np
 
 # Automatic worker count: one per CPU core, at most this many.
@@ -91,34 +96,39 @@ class Outcome:
     relaxed: str = ''
 
 
-def _relaxations(path, limits, relax_sigma):
-    """Yield ``(path, limits, note)``: the path as given, then a smoother, looser version."""
+def _relaxations(path, limits, relax_sigma, fallback_deviation=0.0):
+    """
+    Yield ``(path, limits, note)``: the path as given, then at most one relaxed version.
+
+    ``relax_sigma`` > 0: smoothed by that much with a :data:`RELAX_DEVIATION` times looser
+    deviation bound; else ``fallback_deviation`` (m) > the bound: the same path with that bound.
+    """
     yield path, limits, ''
     if relax_sigma > 0:
-        from foldpath_ros.path_filter import smooth_path
-
         looser = replace(limits, max_deviation=RELAX_DEVIATION * limits.max_deviation)
         yield (smooth_path(path, relax_sigma), looser,
                f'smoothed {1e3 * relax_sigma:.0f} mm and max_deviation '
                f'{1e3 * looser.max_deviation:.0f} mm')
+    elif fallback_deviation > limits.max_deviation:
+        looser = replace(limits, max_deviation=fallback_deviation)
+        yield path, looser, f'max_deviation {1e3 * looser.max_deviation:.0f} mm'
 
 
-def _retime_one(path, limits, budget=0.0, relax_sigma=0.0):
+def _retime_one(path, limits, budget=0.0, relax_sigma=0.0, fallback_deviation=0.0):
     """
     Return an :class:`Outcome` for one path (runs in a worker, or in-process).
 
-    A path the retimer refuses is tried once more smoothed and with a looser deviation bound
-    (``relax_sigma`` > 0). ``budget`` > 0 (s) bounds the whole attempt with SIGALRM, which
-    only works in a process's main thread: callers in other threads pass 0.
+    A path the retimer refuses is tried once more (see :func:`_relaxations`). ``budget`` > 0
+    (s) bounds the whole attempt with SIGALRM, which only works in a process's main thread:
+    callers in other threads pass 0.
     """
-    from foldpath_ros.retime import retime_path
-
     reasons = []
     if budget > 0:
         previous = signal.signal(signal.SIGALRM, _on_alarm)
         signal.setitimer(signal.ITIMER_REAL, budget)
     try:
-        for attempt, attempt_limits, note in _relaxations(path, limits, relax_sigma):
+        attempts = _relaxations(path, limits, relax_sigma, fallback_deviation)
+        for attempt, attempt_limits, note in attempts:
             try:
                 return Outcome(retime_path(attempt, attempt_limits), None, attempt, note)
             except ValueError as error:  # RetimeError is a ValueError too
@@ -132,22 +142,25 @@ def _retime_one(path, limits, budget=0.0, relax_sigma=0.0):
     return Outcome(None, '; '.join(reasons), path)
 
 
-def _legacy(outcome):
-    return outcome.trajectory, outcome.reason
-
-
-def retime_all(paths, limits, workers=1):
+def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02):
     """
-    Retime every path of ``paths`` (each ``(T, 6)``) with ``limits``.
+    Retime ``paths`` (each ``(K, 6)`` metres); return ``(trajectories, skipped)``.
 
-    Returns a list, in input order, of ``(trajectory, None)`` or ``(None, reason)`` where the
-    path cannot be retimed. ``workers`` <= 1, or fewer than two paths: in this process.
+    A path the retimer rejects with ``limits`` (default ``RetimeLimits()``) is retried once
+    with ``max_deviation`` relaxed to ``fallback_deviation`` metres (a coarsely sampled
+    U-turn can make the smoothed path stray a few millimetres more than the default 5 mm); a
+    path that still fails (too short, degenerate) is skipped. ``trajectories`` lists the
+    retimed ones in input order, ``skipped`` counts the others. ``workers`` <= 1: in this
+    process.
     """
-    return [_legacy(outcome) for outcome in retime_many(paths, limits, workers)]
+    outcomes = retime_many(paths, limits or RetimeLimits(), workers,
+                           fallback_deviation=fallback_deviation)
+    trajectories = [outcome.trajectory for outcome in outcomes if outcome.trajectory is not None]
+    return trajectories, len(outcomes) - len(trajectories)
 
 
 def retime_many(paths, limits, workers=1, path_budget=0.0, plan_budget=0.0, relax_sigma=0.0,
-                cancelled=None):
+                cancelled=None, fallback_deviation=0.0):
     """
     Retime ``paths`` (each ``(T, 6)``) with ``limits``; return an :class:`Outcome` per path.
 
@@ -155,8 +168,9 @@ def retime_many(paths, limits, workers=1, path_budget=0.0, plan_budget=0.0, rela
     a budget even ``workers`` = 1 retimes in one (spawned once, shared). ``plan_budget`` (s, 0:
     none) cuts the paths not finished when it runs out (a running one keeps its worker busy
     until its own budget ends). ``relax_sigma`` (m, 0: never) retries a refused path smoothed
-    by that much with a looser deviation bound. ``cancelled()`` returning True stops waiting
-    (the unfinished paths come back with reason 'cancelled').
+    by that much with a looser deviation bound; without it, ``fallback_deviation`` (m, 0: never)
+    retries it with that deviation bound. ``cancelled()`` returning True stops waiting (the
+    unfinished paths come back with reason 'cancelled').
     """
     paths = [np.asarray(path, dtype=np.float64) for path in paths]
     started = time.monotonic()
@@ -168,15 +182,15 @@ def retime_many(paths, limits, workers=1, path_budget=0.0, plan_budget=0.0, rela
             elif cancelled is not None and cancelled():
                 outcomes.append(Outcome(None, 'cancelled', path))
             else:
-                outcomes.append(_retime_one(path, limits, 0.0, relax_sigma))
+                outcomes.append(_retime_one(path, limits, 0.0, relax_sigma, fallback_deviation))
         return outcomes
     workers = max(1, workers)
     pool = _pool(workers)
     try:
         # Longest first: the pool's tail is then a short path, not a long one.
         order = sorted(range(len(paths)), key=lambda i: -arc_length(paths[i][:, :3])[-1])
-        futures = {i: pool.submit(_retime_one, paths[i], limits, path_budget, relax_sigma)
-                   for i in order}
+        futures = {i: pool.submit(_retime_one, paths[i], limits, path_budget, relax_sigma,
+                                  fallback_deviation) for i in order}
         outcomes = {}
         pending = set(futures.values())
         while pending:
@@ -198,7 +212,8 @@ def retime_many(paths, limits, workers=1, path_budget=0.0, plan_budget=0.0, rela
     except (BrokenProcessPool, RuntimeError, OSError):
         # A worker died or the pool cannot start: this plan in-process, a new pool next time.
         _discard(workers, pool)
-        return [_retime_one(path, limits, 0.0, relax_sigma) for path in paths]
+        return [_retime_one(path, limits, 0.0, relax_sigma, fallback_deviation)
+                for path in paths]
 
 
 def _over_plan(plan_budget):
@@ -209,8 +224,6 @@ def warm_up(workers):
     """Start the pool's ``workers`` processes and import the retimer in each (no-op for 1)."""
     if workers <= 1:
         return
-    from foldpath_ros.retime import RetimeLimits
-
     line = np.zeros((8, 6))
     line[:, 0] = np.linspace(0.0, 0.5, 8)
     line[:, 5] = 1.0

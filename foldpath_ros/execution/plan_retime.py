@@ -5,7 +5,7 @@ A plan's paths from network candidates to ordered, retimed trajectories, in boun
 predicting the same stroke: its mean distance to the other, in either direction, below
 ``duplicate_distance``), so the retimer never spends time on it and the gun never paints a
 stroke twice. :func:`order_and_retime` orders the survivors for execution once, retimes each
-one in its execution direction (``foldpath_ros.parallel.retime_many``: a per-path and a
+one in its execution direction (``foldpath_ros.execution.parallel.retime_many``: a per-path and a
 per-plan time budget, one relaxed retry for a path the retimer refuses) and leaves out a path
 without a trajectory (the rest keep their order, so nothing is retimed twice). Every
 candidate left out comes back with its query and the reason, for the log, the diagnostics
@@ -15,6 +15,10 @@ from dataclasses import dataclass, field, replace
 import time
 
 from foldpath_ros.data.sampling import resample_path
+from foldpath_ros.execution.limits import MAX_DIRECTION_STEP
+from foldpath_ros.execution.ordering import order_paths
+from foldpath_ros.execution.parallel import Outcome, RELAX_DEVIATION, retime_many
+from foldpath_ros.execution.path_filter import smooth_path
 import numpy as np
 
 # Points per path compared by the duplicate test (uniform in arc length).
@@ -33,7 +37,7 @@ class Retimed:
     flipped: np.ndarray
     # The poses each trajectory follows (T, 6), in execution order.
     paths: list
-    # The retime.Trajectory per executed path.
+    # The execution.Trajectory per executed path.
     trajectories: list
     # Metres travelled between paths (ordering.order_paths).
     transit: float
@@ -146,11 +150,6 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
     of ``settings`` bound the whole call: paths still unretimed when the plan budget runs out
     are cut.
     """
-    from foldpath_ros.ordering import order_paths
-    from foldpath_ros.parallel import Outcome, retime_many, RELAX_DEVIATION
-    from foldpath_ros.path_filter import smooth_path
-    from foldpath_ros.retime import MAX_DIRECTION_STEP
-
     candidates = list(candidates)
     origins = {}  # piece index -> the candidate it was split from
     split = []

@@ -1,0 +1,290 @@
+"""
+Retiming of one spray path into a jerk-limited trajectory at constant spray speed.
+
+A network path is a list of poses ``(T, 6)``: deposition points (m) and unit spray directions.
+:func:`retime_path` turns it into a trajectory sampled at the controller period:
+
+1. **Smooth.** FITPACK smoothing splines (``scipy.interpolate.splprep``, cubic) over the
+   positions and, separately, the directions, parameterised by the chord length of the input.
+   The smoothing factor follows from the noise level, no per-path search: the smaller of the
+   configured bound (``RetimeLimits.position_noise``/``direction_noise``) and a robust
+   estimate from the data (median distance of each deposition point from its neighbours'
+   chord; median third difference of the directions), so a
+   clean path is interpolated and a noisy one smoothed -- an interpolating spline would turn
+   pose noise into curvature noise that pins the speed low. If the smoothed curve strays more
+   than ``max_deviation`` from the input polyline, the deposition points it strays from are
+   reweighted and the fit repeated; the last attempt interpolates. A degenerate fit (a cusp,
+   a direction collapsing to zero) is refitted likewise.
+2. **Arc length and speed caps.** On a dense grid the curve is parameterised by arc length
+   ``s``; with ``p(s)`` the curve, ``kappa = |p''|`` its curvature and ``n(s)`` the unit spray
+   direction, a traversal with speed ``v = ds/dt`` and tangential acceleration
+   ``a_t = d2s/dt2`` and jerk ``j_t`` has::
+
+       acceleration = p' a_t + p'' v^2                      |.| = sqrt(a_t^2 + kappa^2 v^4)
+       jerk         = p' j_t + 3 p'' v a_t + p''' v^3       |.| <= |j_t| + 3 kappa v |a_t|
+                                                                   + |p'''| v^3
+       angular velocity      |n' v|                         (n' in rad/m)
+       angular acceleration  |n'' v^2 + n' a_t| <= |n''| v^2 + |n'| |a_t|
+
+   where ``|p'''| = sqrt(kappa'^2 + kappa^4 + kappa^2 tau^2)`` (``tau`` the torsion): the
+   ``v^3 kappa'`` and ``v^3 kappa^2`` jerk terms of a curve driven at constant speed. The
+   pointwise speed cap is the smallest of ``spray_speed``, ``sqrt(0.8 a_max / kappa)``,
+   ``(0.7 j_max / |p'''|)^(1/3)``, ``0.95 w_max / |n'|`` and ``sqrt(0.5 alpha_max / |n''|)``
+   (``|p'''|`` and ``|n''|`` by one-sided differences on a grid that resolves every knot).
+   The cap is quantised down to a ladder (``spray_speed``, ``0.985 spray_speed`` -- still
+   within the spraying band --, then steps of 10 %) and split into zones of constant cap.
+   Short zones faster than both neighbours are lowered into a neighbour (conservative).
+3. **Plan ``s(t)`` with 1-DoF ruckig, zone by zone.** Each zone has *guaranteed* tangential
+   limits, those the remaining budget leaves at the zone's cap ``c`` and worst geometry:
+   ``a_z = min(sqrt(a_max^2 - (kappa c^2)^2), (alpha_max - |n''| c^2) / |n'|,
+   R / (6 kappa c))`` with ``R = j_max - |p'''| c^3``, and ``j_z = R - 3 kappa c a_z``; with
+   them the Cartesian bounds above hold everywhere in the zone. They are pessimistic (the
+   worst geometry of a long zone rarely meets its top speed), so planning starts from the
+   full limits and refines: the plan is checked pointwise with the local geometry and the
+   planned ``v, a_t, j_t``; zones that break a bound get their limits cut by the excess
+   and the plan is redone (at most ``REFINE_ROUNDS``, falling back to the guaranteed
+   limits). Zone boundaries are passed with zero tangential
+   acceleration at velocities ``w_i <= min(caps of both zones)`` that a backward and a forward
+   pass make reachable: the shortest jerk-limited change ``w0 -> w1`` with zero end
+   accelerations covers ``(w0 + w1) / 2 * T`` with ``T = dw/a + a/j`` (``dw >= a^2/j``) or
+   ``T = 2 sqrt(dw/j)``, solved in closed form for the largest admissible ``w``. Then one
+   ruckig state-to-state call per zone (``min_velocity = 0``, so it never backs up) from
+   ``(s_i, w_i, 0)`` to ``(s_i+1, w_i+1, 0)`` with ``max_velocity = c``: the time-optimal
+   profile cruises at exactly ``c`` -- exactly ``spray_speed`` on straight passes -- and
+   ramps only where the caps or the start/stop at rest require it. Ruckig's
+   ``intermediate_positions`` (waypoints) are never used: the community build sends them to
+   a remote service.
+4. **Map back and verify.** ``s(t)`` is sampled at ``control_period``; ``u(s)`` comes from a
+   cubic Hermite inverse of the arc-length table (exact slopes ``1/|dp/du|``); positions from
+   the spline, directions by renormalising the direction spline. The sampled result is
+   verified by finite differences (speed, acceleration, jerk, angular velocity and
+   acceleration) and by its deviation from the input polyline. If a limit is exceeded (to a
+   relative ``1e-4``) the offending planning limit is scaled down and the path replanned, at
+   most ``MAX_REPLANS`` times; a trajectory that cannot be made to comply raises
+   :class:`RetimeError` -- a violating trajectory is never returned.
+
+The gun sprays (``Trajectory.spraying``) where the speed is within ``SPRAY_SPEED_BAND``
+(+-2 %) of ``spray_speed`` and the sample lies on the input path, not on its ``overtravel``
+extensions (straight extensions along the end tangents, so that ramps happen off the part).
+"""
+import math
+
+from foldpath_ros.execution.geometry import (fit_geometry, polyline_distance, row_norms,
+                                             unit_rows)
+from foldpath_ros.execution.limits import (RetimeError, RetimeLimits, Trajectory,
+                                           validated_poses, with_overtravel)
+from foldpath_ros.execution.zones import evaluate_phases, plan_s, speed_caps
+import numpy as np
+
+# The verified quantities, in the order of the planning limits.
+LIMIT_NAMES = ('speed', 'acceleration', 'jerk', 'angular velocity', 'angular acceleration')
+# The gun fires where the speed is within this fraction of spray_speed.
+SPRAY_SPEED_BAND = 0.02
+# Bounded re-planning after a failed verification (scale the offending limit down each time).
+MAX_REPLANS = 5
+# Relative tolerance of the verification (the arc-length map is accurate to ~1e-5).
+VERIFY_TOLERANCE = 1e-4
+# Refuse trajectories with more samples than this (a path that would take hours).
+MAX_SAMPLES = 250_000
+# Reweighting never raises a deposition point's weight above this.
+MAX_WEIGHT = 10.0
+# Spline fits tried: the noise-derived smoothing, reweighted where the fit strays too far
+# from the input, and finally interpolation.
+FIT_ATTEMPTS = 4
+
+
+# --------------------------------------------------------------------------------------------
+# Mapping back to poses
+
+
+def _poses_at(geometry, s, ds, dds):
+    """Positions, directions, velocities, accelerations, angular velocities at arc lengths."""
+    u = np.clip(geometry.u_of_s(np.clip(s, 0.0, geometry.length)), 0.0, 1.0)  # (K,)
+    values = geometry.spline(u)  # (K, 6)
+    d1 = geometry.first(u)  # (K, 6)
+    p_u = d1[:, :3]
+    if geometry.second is not None:
+        p_uu = geometry.second.positions(u)  # (K, 3): directions need no second derivative
+    else:
+        p_uu = np.zeros_like(p_u)
+    speed_u = row_norms(p_u)  # (K,)
+    u_s = 1.0 / speed_u
+    u_ss = -np.einsum('ij,ij->i', p_u, p_uu) * u_s ** 4
+    u_dot = u_s * ds
+    u_ddot = u_s * dds + u_ss * ds * ds
+    velocities = p_u * u_dot[:, None]
+    accelerations = p_u * u_ddot[:, None] + p_uu * (u_dot * u_dot)[:, None]
+    raw = values[:, 3:] / geometry.direction_scale
+    directions, norms = unit_rows(raw)
+    d_raw = d1[:, 3:] / geometry.direction_scale
+    dn_du = (d_raw - np.einsum('ij,ij->i', directions, d_raw)[:, None] * directions)
+    dn_dt = dn_du * (u_dot / norms)[:, None]
+    angular_velocities = np.cross(directions, dn_dt)
+    return values[:, :3], directions, velocities, accelerations, angular_velocities
+
+
+def _finite_difference_maxima(positions, directions, angular_velocities, dt):
+    """Return sampled maxima (speed, accel, jerk, angular velocity, angular acceleration)."""
+    if len(positions) < 4:
+        positions = np.concatenate([positions, np.repeat(positions[-1:], 4, axis=0)])
+    d1 = np.diff(positions, axis=0)  # (K-1, 3)
+    d2 = np.diff(d1, axis=0)
+    d3 = np.diff(d2, axis=0)
+    speed = row_norms(d1).max() / dt
+    accel = row_norms(d2).max() / dt ** 2
+    jerk = row_norms(d3).max() / dt ** 3
+    chord = row_norms(np.diff(directions, axis=0))
+    omega = (2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0))).max(initial=0.0) / dt
+    alpha = row_norms(np.diff(angular_velocities, axis=0)).max(initial=0.0) / dt
+    return float(speed), float(accel), float(jerk), float(omega), float(alpha)
+
+
+class _Evaluator:
+    """Exact poses of a planned trajectory at given times (picklable, unlike a closure)."""
+
+    def __init__(self, geometry, phases, duration):
+        self.geometry, self.phases, self.duration = geometry, phases, duration
+
+    def __call__(self, query):
+        """Return poses ``(6,)`` for a scalar time, ``query.shape + (6,)`` otherwise."""
+        flat = np.atleast_1d(query).ravel()
+        arc, rate, accel = evaluate_phases(self.phases, self.duration, flat)
+        points, units = _poses_at(self.geometry, arc, rate, accel)[:2]
+        out = np.concatenate([points, units], axis=1)  # (Q, 6)
+        return out[0] if np.ndim(query) == 0 else out.reshape(np.shape(query) + (6,))
+
+
+def _reweighted(weights, vertex_distances, allowance):
+    """Raise the weights of deposition points farther than half the allowance from the fit."""
+    excess = np.maximum(1.0, vertex_distances / (0.5 * allowance))
+    return np.minimum(weights * excess, MAX_WEIGHT)
+
+
+# --------------------------------------------------------------------------------------------
+# Public entry point
+
+
+def retime_path(path, limits=None):
+    """
+    Retime ``path`` ``(T, 6)`` (deposition points in m + unit spray directions).
+
+    Returns a verified :class:`Trajectory` sampled every ``limits.control_period`` s, cruising
+    at exactly ``limits.spray_speed`` wherever the path allows, at rest at both ends. Raises
+    ``ValueError`` for bad input (fewer than 2 distinct poses, non-finite values, zero length,
+    zero or non-unit directions, directions flipping between consecutive poses) and
+    :class:`RetimeError` if no trajectory within the limits is found.
+    """
+    if limits is None:
+        limits = RetimeLimits()
+    if not isinstance(limits, RetimeLimits):
+        raise ValueError(f'limits must be a RetimeLimits, got {type(limits).__name__}')
+    poses, length = validated_poses(path)
+    poses, first_row, last_row = with_overtravel(poses, length, limits.overtravel)
+    limit_values = (limits.spray_speed, limits.max_acceleration, limits.max_jerk,
+                    limits.max_angular_velocity, limits.max_angular_acceleration)
+    dt = limits.control_period
+    failures = []
+    replans = 0
+    weights = np.ones(len(poses))
+    attempt = 0
+    while attempt < FIT_ATTEMPTS:
+        smoothing = 1.0 if attempt < FIT_ATTEMPTS - 1 else 0.0
+        attempt += 1
+        geometry = fit_geometry(poses, first_row, last_row, limits, smoothing, weights)
+        if geometry is None:
+            failures.append(f'fit {attempt}: degenerate fit')
+            weights = weights * 4.0
+            continue
+        if geometry.deviation > geometry.allowance:
+            failures.append(f'fit {attempt}: deviation {geometry.deviation:.3g} m')
+            weights = _reweighted(weights, geometry.vertex_distances, geometry.allowance)
+            continue
+        planning = list(limit_values)
+        too_long = False
+        previous_worst = math.inf
+        # Driving at the caps everywhere is a lower bound of the duration: refuse hour-long
+        # trajectories before planning them (less smoothing would only be slower).
+        cap = speed_caps(geometry, planning)
+        fastest = float(np.sum(np.diff(geometry.s) / np.minimum(cap[:-1], cap[1:])))
+        if fastest > MAX_SAMPLES * dt:
+            failures.append(f'fit {attempt}: the trajectory would last at least {fastest:.0f} s '
+                            f'(more than {MAX_SAMPLES} samples)')
+            break
+        for _ in range(MAX_REPLANS + 1):
+            phases, duration = plan_s(geometry, planning, MAX_SAMPLES * dt)
+            samples = int(math.ceil(duration / dt - 1e-9)) + 1
+            if samples > MAX_SAMPLES:
+                failures.append(f'fit {attempt}: the trajectory would last {duration:.0f} s '
+                                f'({samples} samples, more than {MAX_SAMPLES})')
+                finite, too_long = False, True
+                break
+            times = np.arange(samples) * dt  # (K,)
+            s, ds, dds = evaluate_phases(phases, duration, times)
+            positions, directions, velocities, accelerations, omegas = _poses_at(
+                geometry, s, ds, dds)
+            fd = _finite_difference_maxima(positions, directions, omegas, dt)
+            analytic = (row_norms(velocities).max(),
+                        row_norms(accelerations).max(), 0.0,
+                        row_norms(omegas).max(), 0.0)
+            measured = [float(max(a, b)) for a, b in zip(fd, analytic)]
+            finite = np.all(np.isfinite(positions)) and np.all(np.isfinite(measured))
+            ratios = [m / limit for m, limit in zip(measured, limit_values)]
+            if finite and max(ratios) <= 1.0 + VERIFY_TOLERANCE:
+                break
+            if not finite:
+                failures.append(f'fit {attempt}: non-finite samples')
+                break
+            if max(ratios) > 0.99 * previous_worst:
+                # Tightening does not help (e.g. a cusp at the lowest speed cap): reject.
+                worst = int(np.argmax(ratios))
+                failures.append(f'fit {attempt}: {LIMIT_NAMES[worst]} {measured[worst]:.4g} '
+                                f'stays over its limit {limit_values[worst]:.4g}')
+                finite = False
+                break
+            previous_worst = max(ratios)
+            replans += 1
+            for index, ratio in enumerate(ratios):
+                if ratio > 1.0 + VERIFY_TOLERANCE:
+                    # The speed only overshoots by the arc-length map's error: trim exactly
+                    # that, so the cruise stays in the spraying band; the rest by 3 % more.
+                    planning[index] *= (1.0 - 1e-5) / ratio if index == 0 else 0.97 / ratio
+        else:
+            worst = int(np.argmax(ratios))
+            failures.append(f'fit {attempt}: {LIMIT_NAMES[worst]} {measured[worst]:.4g} '
+                            f'over its limit {limit_values[worst]:.4g} after {MAX_REPLANS} '
+                            f'replans')
+            attempt = max(attempt, FIT_ATTEMPTS - 1)  # reweighting would refit the same
+            continue
+        if too_long:
+            break  # fits with less smoothing would only be slower
+        if not finite:
+            attempt = max(attempt, FIT_ATTEMPTS - 1)  # reweighting would refit the same
+            continue
+        # Trajectory to input polyline (the samples), input vertices to the curve (the fit).
+        window = 1
+        u_samples = geometry.u_of_s(np.clip(s, 0.0, geometry.length))
+        chords = row_norms(np.diff(poses[:, :3], axis=0))
+        u_in = np.concatenate([[0.0], np.cumsum(chords)]) / chords.sum()
+        sample_deviation = float(polyline_distance(positions, u_samples, poses[:, :3], u_in,
+                                                   window).max())
+        deviation = max(sample_deviation, geometry.deviation)
+        if deviation > geometry.allowance:
+            failures.append(f'fit {attempt}: sampled deviation {deviation:.3g} m')
+            weights = _reweighted(weights, geometry.vertex_distances, geometry.allowance)
+            continue
+        speed = row_norms(velocities)
+        spraying = ((np.abs(speed - limits.spray_speed) <= SPRAY_SPEED_BAND * limits.spray_speed)
+                    & (s >= geometry.spray_start - 1e-9) & (s <= geometry.spray_end + 1e-9))
+
+        return Trajectory(
+            t=times, positions=positions, directions=directions, velocities=velocities,
+            accelerations=accelerations, angular_velocities=omegas, arc_length=s,
+            spraying=spraying, duration=float(duration), path_length=geometry.length,
+            max_speed=measured[0], max_acceleration=measured[1], max_jerk=measured[2],
+            max_angular_velocity=measured[3], max_angular_acceleration=measured[4],
+            max_deviation=deviation, limits=limits, replans=replans,
+            _evaluate=_Evaluator(geometry, phases, duration))
+    raise RetimeError('no trajectory within the limits: ' + '; '.join(failures))
+
+
+__all__ = ['RetimeError', 'RetimeLimits', 'Trajectory', 'retime_path', 'SPRAY_SPEED_BAND']
