@@ -5,7 +5,7 @@ Both sides run the same ``configs/small.yaml`` network, the same procedural part
 before timing, so data generation is not measured) and the whole optimizer step: augmentation,
 collation, GT resampling, Hungarian matching, forward, backward, gradient clipping, Adam.
 
-* ``ours``: :class:`foldpath_ros.train.loop.Trainer` as ``foldpath train`` runs it: batched
+* ``ours``: :class:`foldpath_ros.train.trainer.Trainer` as ``foldpath train`` runs it: batched
   matching cost, path head with gradient for matched queries only (``match_waypoints``), the
   model's QuickFPS + KD-tree ball query, fused ReLU + max-pool in the set abstraction, and on
   one process the batch split into one single-threaded share per torch thread.
@@ -32,8 +32,11 @@ import time
 from foldpath_ros.data.streaming import procedural_scale_factor, StreamingParts
 from foldpath_ros.model import path_head, pointnet2, threads
 from foldpath_ros.model.config import load_config_file
-from foldpath_ros.train import loop
+from foldpath_ros.train import criterion
+from foldpath_ros.train.config import TrainConfig
 from foldpath_ros.train.matcher import Match
+from foldpath_ros.train.sources import MapData
+from foldpath_ros.train.trainer import Trainer
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 import torch
@@ -82,24 +85,24 @@ def one_pass(run, items, device, floats=None):
 def straightforward():
     """Swap in the baseline's FPS, ball query, pooling, matcher, threading for the block."""
     saved = (pointnet2.farthest_point_sample, pointnet2.ball_query, pointnet2.relu_max_pool,
-             loop.hungarian_match, threads.split_threads, path_head.split_threads)
+             criterion.hungarian_match, threads.split_threads, path_head.split_threads)
     pointnet2.farthest_point_sample = pointnet2.farthest_point_sample_torch
     pointnet2.ball_query = textbook_ball_query
     pointnet2.relu_max_pool = relu_then_max
-    loop.hungarian_match = loop_matcher
+    criterion.hungarian_match = loop_matcher
     threads.split_threads = path_head.split_threads = one_pass
     try:
         yield
     finally:
         (pointnet2.farthest_point_sample, pointnet2.ball_query, pointnet2.relu_max_pool,
-         loop.hungarian_match, threads.split_threads, path_head.split_threads) = saved
+         criterion.hungarian_match, threads.split_threads, path_head.split_threads) = saved
 
 
 def make_trainer(model_config, train_config, items, out_dir):
     """Return a Trainer on ``items`` writing into ``out_dir`` (no held-out set)."""
-    data = loop.MapData(items, train_config, 0, 1)
-    return loop.Trainer(model_config, train_config, out_dir, data, [], 1.0, list(CATEGORIES),
-                        progress=False)
+    data = MapData(items, train_config, 0, 1)
+    return Trainer(model_config, train_config, out_dir, data, [], 1.0, list(CATEGORIES),
+                   progress=False)
 
 
 def samples_per_second(trainer, batches, steps):
@@ -135,8 +138,8 @@ def main(argv=None):
     batches = [items[:args.batch], items[args.batch:]]
     common = {'batch_size': args.batch, 'epochs': 1, 'workers': 0, 'checkpoint_minutes': 0.0,
               'waypoint_spacing_m': None, 'max_steps': 10 ** 6}
-    ours_config = loop.TrainConfig(**common)
-    base_config = loop.TrainConfig(match_waypoints=None, **common)
+    ours_config = TrainConfig(**common)
+    base_config = TrainConfig(match_waypoints=None, **common)
     results = {'ours': [], 'baseline': []}
     with tempfile.TemporaryDirectory() as tmp:
         ours = make_trainer(model_config, ours_config, items, Path(tmp) / 'ours')

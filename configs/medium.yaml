@@ -28,7 +28,7 @@ model:
     activation: finer
     conditioning: modulation
     omega0: 30.0
-# Training (foldpath_ros.train.loop.TrainConfig; `foldpath train` options and --set override it).
+# Training (foldpath_ros.train.config.TrainConfig; `foldpath train` options and --set override it).
 # One model over all four categories on the streaming data (a fresh part every sample):
 # Adam 3e-4 -> 1e-8 cosine over max_steps, uniform random s, T following the longest GT path
 # (3 cm spacing) between 32 and 64, the paper's binary focal confidence target.

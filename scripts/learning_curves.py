@@ -20,7 +20,7 @@ def curve(run_dir):
     """Return the run's held-out records, each with ``samples`` and ``minutes`` added."""
     import json
 
-    from foldpath_ros.train.loop import read_metrics
+    from foldpath_ros.train.curves import read_metrics
 
     run_dir = Path(run_dir)
     batch = int(json.loads((run_dir / 'run_config.json').read_text())['train']['batch_size'])

@@ -247,3 +247,49 @@ def test_numpy_sine_matches_torch():
     assert result is view
     torch.testing.assert_close(z[:, ::2], expected[:, ::2], rtol=0, atol=1e-6)
     torch.testing.assert_close(z[:, 1::2], z[:, 1::2])  # untouched
+
+
+class _FixedMatch:
+    """A stand-in matcher result: fixed (batch, query, target) pairs; records what it saw."""
+
+    def __init__(self, batch, query):
+        self.pairs = (torch.tensor(batch, dtype=torch.int64),
+                      torch.tensor(query, dtype=torch.int64))
+        self.seen = []
+
+    def __call__(self, positions, picks):
+        self.seen.append((positions.detach().clone(), picks.clone()))
+        return self
+
+    def batch_indices(self):
+        batch, query = self.pairs
+        return batch, query, torch.arange(batch.numel())
+
+
+@pytest.mark.parametrize('match_waypoints', [None, 4])
+def test_training_forward_returns_the_matched_queries_poses(match_waypoints):
+    """Matched poses are forward()'s rows; the matcher sees every query at s[picks]."""
+    model = tiny_model().train()
+    points, s = cloud(), torch.linspace(-1.0, 1.0, 9)
+    poses, logits = model(points, s, confidence_logits=True)  # (B, N, T, 6), (B, N)
+    match = _FixedMatch([0, 1, 1], [2, 0, 5])
+    out = model.training_forward(points, s, match, match_waypoints)
+    assert out.match is match
+    torch.testing.assert_close(out.logits, logits)
+    torch.testing.assert_close(out.matched_poses, poses[[0, 1, 1], [2, 0, 5]],
+                               rtol=1e-5, atol=1e-6)  # (M, T, 6)
+    (positions, picks), = match.seen
+    expected = torch.arange(9) if match_waypoints is None else torch.tensor([0, 3, 5, 8])
+    assert torch.equal(picks, expected)
+    torch.testing.assert_close(positions, poses[:, :, picks, :3], rtol=1e-5, atol=1e-6)
+
+
+def test_training_forward_without_a_match_still_reaches_every_parameter():
+    """No matched pair: every parameter still gets a (zero) gradient, as DDP requires."""
+    model = tiny_model().train()
+    out = model.training_forward(cloud(), torch.linspace(-1.0, 1.0, 9), _FixedMatch([], []),
+                                 match_waypoints=4)
+    assert out.matched_poses.shape == (0, 9, 6)
+    (out.matched_poses.sum() + out.logits.sum()).backward()
+    for name, parameter in model.named_parameters():
+        assert parameter.grad is not None, name

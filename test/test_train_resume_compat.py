@@ -29,7 +29,9 @@ def _approx(value):
 def test_old_state_restores_step_optimizer_scheduler_and_rng(tmp_path):
     """Restoring the old state gives its counters, Adam moments, schedule and RNG state."""
     from foldpath_ros.data.streaming import StreamingParts
-    from foldpath_ros.train.loop import StreamData, TrainConfig, Trainer
+    from foldpath_ros.train.config import TrainConfig
+    from foldpath_ros.train.sources import StreamData
+    from foldpath_ros.train.trainer import Trainer
 
     run = tmp_path / 'run'
     shutil.copytree(OLD_RUN, run)

@@ -3,7 +3,9 @@ FoldPath: PointNet++ encoder -> transformer decoder over learned queries -> path
 
 Reads top-down: :func:`build_parts` is the only place that knows the configuration tree (the
 component constructors take plain arguments); :class:`FoldPath` wires the parts; :meth:`predict`
-is the inference entry point that skips the path head for low-confidence queries.
+is the inference entry point that skips the path head for low-confidence queries, and
+:meth:`~FoldPath.training_forward` the training one, which runs the path head with gradient for
+the matched queries only.
 
 Inputs are in the network's normalised space (centred, divided by the dataset scale factor);
 a pose row is (x, y, z, dx, dy, dz): deposition point and unit spray direction.
@@ -77,6 +79,20 @@ class Prediction(NamedTuple):
     def kept(self):
         """Return [B, N] bool: True where the path head ran (poses are finite)."""
         return ~self.poses[:, :, 0, 0].isnan()
+
+
+class TrainingOutput(NamedTuple):
+    """
+    Output of :meth:`FoldPath.training_forward`.
+
+    ``matched_poses`` [M, T, 6]: row ``k`` the poses of pair ``k`` of
+    ``match.batch_indices()``; ``logits`` [B, N] confidence logits of every query; ``match``
+    what the ``match`` callable returned.
+    """
+
+    matched_poses: torch.Tensor
+    logits: torch.Tensor
+    match: object
 
 
 def build_parts(config):
@@ -155,6 +171,48 @@ class FoldPath(nn.Module):
         logits = self.confidence_head(prototypes)  # (B, N)
         poses = self.head(prototypes, s)  # (B, N, T, 6)
         return poses, (logits if confidence_logits else logits.sigmoid())
+
+    def training_forward(self, points, s, match, match_waypoints=None):
+        """
+        Return a :class:`TrainingOutput`: the training forward pass, matching included.
+
+        ``points`` [B, P, 3] normalised clouds; ``s`` [T] the step's relative positions;
+        ``match(positions, picks)`` the matcher (the loss side's): given predicted positions
+        [B, N, Tm, 3] of every query at ``s[picks]`` (``picks`` [Tm] indices into ``s``) it
+        returns an object whose ``batch_indices()`` gives ``(batch, query, target)`` index
+        tensors of the matched pairs.
+
+        With ``match_waypoints`` None or >= T, the path head runs with gradient for every query
+        at all T and the matching sees all T. Otherwise it first runs without gradient for
+        every query at ``match_waypoints`` evenly picked ``s`` (ends included), the matching uses
+        those, and the head then runs with gradient for the matched queries only, at all T:
+        the gradient of a loss on matched paths is the full computation's for the same
+        matching; only the matching cost is computed on fewer samples.
+        """
+        self._check_inputs(points, s)
+        prototypes = self.prototypes(points)  # (B, N, C)
+        logits = self.confidence_head(prototypes)  # (B, N)
+        steps = s.shape[-1]
+        if match_waypoints is None or steps <= match_waypoints:
+            poses = self.head(prototypes, s)  # (B, N, T, 6)
+            found = match(poses[..., :3], torch.arange(steps))
+            batch_idx, query_idx, _ = found.batch_indices()
+            return TrainingOutput(poses[batch_idx, query_idx], logits, found)  # (M, T, 6)
+        picks = torch.linspace(0, steps - 1, match_waypoints).round().long()  # (Tm,)
+        with torch.no_grad():
+            coarse = self.head(prototypes, s[picks])  # (B, N, Tm, 6)
+        found = match(coarse[..., :3], picks)
+        batch_idx, query_idx, _ = found.batch_indices()
+        count = int(batch_idx.numel())
+        if count:
+            selected = prototypes[batch_idx, query_idx].unsqueeze(1)  # (M, 1, C)
+            matched = self.head(selected, s.expand(count, steps))[:, 0]  # (M, T, 6)
+        else:
+            # Nothing matched: still touch the head (zero weight) so every parameter takes
+            # part in the backward pass, as DistributedDataParallel requires.
+            unused = self.head(prototypes[:1, :1], s[:2]).sum() * 0.0
+            matched = prototypes.new_zeros(0, steps, 6) + unused  # (0, T, 6)
+        return TrainingOutput(matched, logits, found)
 
     @torch.no_grad()
     def predict(self, points, s, confidence_threshold=None):

@@ -11,7 +11,7 @@ The ``foldpath train`` command: train FoldPath on a PaintNet-format folder or th
     torchrun --nproc-per-node 2 -m foldpath_ros.cli train --config ... --data ... --out ...
 
 The preset's ``model:`` section builds the network, its ``train:`` section (optional) sets the
-:class:`~foldpath_ros.train.loop.TrainConfig`; command-line options and ``--set key=value``
+:class:`~foldpath_ros.train.config.TrainConfig`; command-line options and ``--set key=value``
 override it. ``--resume`` reads both from ``RUN_DIR/run_config.json`` instead, so a resumed run
 cannot silently change its settings.
 """
@@ -84,7 +84,7 @@ def _configs(args):
     """Return ``(model_config, train_config, data_spec)`` for a new or resumed run."""
     from foldpath_ros.model.config import load_config_file, model_config_from_dict
 
-    from .loop import RESUME_FREE, TrainConfig
+    from .config import RESUME_FREE, TrainConfig
 
     overrides = _overrides(args)
     if args.resume:
@@ -118,7 +118,7 @@ def _stream_data(config, model_config, dist_info, total_samples):
     """Return ``(train_data, heldout_items, scale, categories)`` for ``--data stream``."""
     from foldpath_ros.data.streaming import procedural_scale_factor, StreamingParts
 
-    from .loop import StreamData
+    from .sources import StreamData
 
     categories = list(config.categories)
     scale = procedural_scale_factor(categories)
@@ -144,7 +144,7 @@ def _folder_data(root, config, model_config, dist_info):
     """Return ``(train_data, heldout_items, scale, categories)`` for a PaintNet folder."""
     from foldpath_ros.data import paintnet
 
-    from .loop import MapData
+    from .sources import MapData
 
     root = Path(root)
     if not root.is_dir():
@@ -175,7 +175,8 @@ def run_train(args):
     """Run ``foldpath train``; returns the exit status."""
     import torch
 
-    from .loop import init_distributed, Trainer
+    from .distributed import init_distributed
+    from .trainer import Trainer
 
     if args.threads is not None:
         if args.threads < 1:

@@ -26,12 +26,18 @@ analogue of the F-score the metric uses) and the focal loss becomes the Quality 
 Li et al. 2020, ``-|q - p|^γ (q log p + (1 - q) log(1 - p))``, which equals the standard form
 for ``q ∈ {0, 1}``. Confidence then ranks paths by how good they are, not by whether a query
 was matched, which is what AP rewards and what resists the confidence head's overfitting.
+
+:class:`TrainingLoss` puts the pieces together for one batch: the model's training forward,
+the Hungarian matching it asks for, the terms of the matched pairs.
 """
 from dataclasses import dataclass
 import math
 
+from foldpath_ros.metrics.ap_dtw import DELTA, THETA_DEG
 import torch
 import torch.nn.functional as F
+
+from .matcher import hungarian_match
 
 CONFIDENCE_TARGETS = ('binary', 'quality')
 
@@ -129,15 +135,17 @@ class SetCriterion:
     confidence_target
         ``'binary'`` (paper) or ``'quality'``.
     quality_distance
-        position tolerance of the quality target (normalised units; the
-        F-score's δ = 0.025).
+        position tolerance of the quality target (normalised units; default
+        the F-score's δ, ``foldpath_ros.metrics.ap_dtw.DELTA``).
     quality_angle_deg
-        orientation tolerance of the quality target (the F-score's 10°).
+        orientation tolerance of the quality target (default the F-score's θ,
+        ``THETA_DEG``).
 
     """
 
     def __init__(self, weights=LossWeights(), gamma=2.0, alpha=None,
-                 confidence_target='binary', quality_distance=0.025, quality_angle_deg=10.0):
+                 confidence_target='binary', quality_distance=DELTA,
+                 quality_angle_deg=THETA_DEG):
         """Validate and store the loss settings."""
         if confidence_target not in CONFIDENCE_TARGETS:
             raise ValueError(f'confidence_target must be one of {CONFIDENCE_TARGETS}, '
@@ -217,3 +225,35 @@ class SetCriterion:
             + self.weights.confidence * confidence
         return LossTerms(position=position, orientation=orientation, confidence=confidence,
                          total=total, num_matched=num_matched)
+
+
+class TrainingLoss(torch.nn.Module):
+    """
+    The model's training forward (:meth:`FoldPath.training_forward`) and its loss terms.
+
+    This is what ``DistributedDataParallel`` wraps (it hooks ``forward``); the model runs the
+    network and asks the Hungarian matcher here which queries pair with which GT paths, the
+    criterion scores the matched pairs. ``match_waypoints`` is ``train.match_waypoints`` (None:
+    the head at all ``T`` for every query, as the held-out evaluation runs it).
+    """
+
+    def __init__(self, model, criterion, match_waypoints=None):
+        """Wrap ``model`` (a FoldPath) and ``criterion`` (a SetCriterion)."""
+        super().__init__()
+        self.model = model
+        self.criterion = criterion
+        self.match_waypoints = match_waypoints
+
+    def forward(self, points, s, targets, normalizer=None):
+        """
+        Return ``(LossTerms, TrainingOutput)`` for ``points (B, P, 3)``, ``s (T,)``, targets.
+
+        ``targets`` is a PathTargets with ``paths (B, G, T, 6)`` at the same ``s``.
+        """
+        def match(positions, picks):  # (B, N, Tm, 3) at s[picks]
+            return hungarian_match(positions, targets.paths[:, :, picks, :3], targets.mask)
+
+        out = self.model.training_forward(points, s, match, self.match_waypoints)
+        terms = self.criterion.matched(out.matched_poses, out.logits, targets, out.match,
+                                       normalizer, logits=True)
+        return terms, out

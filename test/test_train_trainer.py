@@ -1,4 +1,4 @@
-"""Tests of the training loop: overfitting, exact resume, DDP equivalence, the CLI."""
+"""Tests of the trainer: overfitting, exact resume, DDP equivalence, the CLI."""
 import json
 import os
 import socket
@@ -6,7 +6,10 @@ import socket
 from foldpath_ros.data.streaming import make_item
 from foldpath_ros.model.checkpoint import load_checkpoint
 from foldpath_ros.model.config import model_config_from_dict
-from foldpath_ros.train.loop import MapData, read_metrics, StreamData, TrainConfig, Trainer
+from foldpath_ros.train.config import TrainConfig
+from foldpath_ros.train.curves import read_metrics
+from foldpath_ros.train.sources import MapData, StreamData
+from foldpath_ros.train.trainer import Trainer
 import numpy as np
 import pytest
 import torch
@@ -121,6 +124,8 @@ def test_stream_resume_mid_epoch_and_workers(tmp_path):
 
 
 def test_bad_resume_and_config_are_refused(tmp_path):
+    from foldpath_ros.train.distributed import Distributed
+
     items = procedural_items(4)
     with pytest.raises(FileNotFoundError, match='train_state.pt'):
         trainer(tmp_path / 'none', items, resume=True)
@@ -140,15 +145,14 @@ def test_bad_resume_and_config_are_refused(tmp_path):
         config = TrainConfig(batch_size=3)
         Trainer(model_config_from_dict(TINY), config, tmp_path / 'x',
                 MapData(items, config, 0, 2), [], 1.0, ['cuboids'],
-                dist_info=__import__('foldpath_ros.train.loop', fromlist=['x']).Distributed(
-                    0, 2), progress=False)
+                dist_info=Distributed(0, 2), progress=False)
 
 
 def _ddp_worker(rank, world, port, out_dir, items):
     os.environ.update(MASTER_ADDR='127.0.0.1', MASTER_PORT=str(port), RANK=str(rank),
                       WORLD_SIZE=str(world), LOCAL_RANK=str(rank))
     torch.set_num_threads(1)
-    from foldpath_ros.train.loop import init_distributed
+    from foldpath_ros.train.distributed import init_distributed
 
     dist_info = init_distributed('cpu')
     config = TrainConfig(batch_size=4, epochs=2, lr=3e-3, workers=0, log_every=1,
@@ -183,8 +187,8 @@ def test_two_process_gloo_matches_one_process(tmp_path):
 
 def test_matched_only_head_gives_the_full_gradient():
     from foldpath_ros.model.foldpath import FoldPath
-    from foldpath_ros.train.criterion import SetCriterion
-    from foldpath_ros.train.loop import collate, TrainingForward
+    from foldpath_ros.train.criterion import SetCriterion, TrainingLoss
+    from foldpath_ros.train.sources import collate
     from foldpath_ros.train.targets import build_targets
 
     torch.manual_seed(3)
@@ -192,8 +196,9 @@ def test_matched_only_head_gives_the_full_gradient():
     batch = collate(procedural_items(3))
     s = torch.linspace(-1.0, 1.0, 20)
     targets = build_targets(batch['paths'], s)
-    fast = TrainingForward(model, SetCriterion(), match_waypoints=6)
-    terms, match = fast(batch['points'], s, targets)
+    fast = TrainingLoss(model, SetCriterion(), match_waypoints=6)
+    terms, out = fast(batch['points'], s, targets)
+    match = out.match
     terms.total.backward()
     fast_grads = {n: p.grad.clone() for n, p in model.named_parameters()}
     model.zero_grad()
