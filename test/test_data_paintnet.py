@@ -4,6 +4,7 @@ import json
 from foldpath_ros.data import expert
 from foldpath_ros.data import paintnet
 from foldpath_ros.data import parts
+from foldpath_ros.data.paintnet_dataset import collate_samples, PaintNetDataset
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -148,8 +149,8 @@ def test_scale_factor_by_hand_on_a_tiny_dataset(tmp_path):
 
 def test_dataset_items_and_collate(tmp_path):
     meshes = _tiny_dataset(tmp_path)
-    train = paintnet.PaintNetDataset(tmp_path, ['cuboids'], num_points=64)
-    test = paintnet.PaintNetDataset(tmp_path, 'cuboids', split='test', num_points=64)
+    train = PaintNetDataset(tmp_path, ['cuboids'], num_points=64)
+    test = PaintNetDataset(tmp_path, 'cuboids', split='test', num_points=64)
     assert len(train) == 2 and len(test) == 1
     assert test.scale == pytest.approx(train.scale)  # the test split uses the train factor
     item = test[0]
@@ -161,13 +162,13 @@ def test_dataset_items_and_collate(tmp_path):
     np.testing.assert_allclose(item['paths'][0][:, :3] * item['scale'] + item['centre'],
                                [[0, 0, 0], [0.1, 0, 0]], atol=1e-6)
     np.testing.assert_array_equal(test[0]['points'], item['points'])  # fixed cloud
-    redraw = paintnet.PaintNetDataset(tmp_path, 'cuboids', split='test', num_points=64,
-                                      resample_each_epoch=True)
+    redraw = PaintNetDataset(tmp_path, 'cuboids', split='test', num_points=64,
+                             resample_each_epoch=True)
     first = redraw[0]['points']
     np.testing.assert_array_equal(redraw[0]['points'], first)
     redraw.set_epoch(1)
     assert not np.array_equal(redraw[0]['points'], first)
-    batch = paintnet.collate_samples([train[0], train[1]])
+    batch = collate_samples([train[0], train[1]])
     assert tuple(batch['points'].shape) == (2, 64, 3)
     assert str(batch['points'].dtype) == 'torch.float32'
     assert len(batch['paths']) == 2 and tuple(batch['paths'][1][0].shape) == (2, 6)
@@ -176,18 +177,18 @@ def test_dataset_items_and_collate(tmp_path):
 
 def test_dataset_folder_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match='data set folder not found'):
-        paintnet.PaintNetDataset(tmp_path / 'nope', 'cuboids')
+        PaintNetDataset(tmp_path / 'nope', 'cuboids')
     with pytest.raises(FileNotFoundError, match='category folder not found'):
-        paintnet.PaintNetDataset(tmp_path, 'cuboids')
+        PaintNetDataset(tmp_path, 'cuboids')
     (tmp_path / 'cuboids').mkdir()
     with pytest.raises(FileNotFoundError, match=r'train_split.json: split file not found'):
-        paintnet.PaintNetDataset(tmp_path, 'cuboids')
+        PaintNetDataset(tmp_path, 'cuboids')
     paintnet.write_split(tmp_path, 'cuboids', 'train', [])
     with pytest.raises(ValueError, match='no train samples'):
-        paintnet.PaintNetDataset(tmp_path, 'cuboids', scale=1.0)
+        PaintNetDataset(tmp_path, 'cuboids', scale=1.0)
     paintnet.write_split(tmp_path, 'cuboids', 'train', ['ghost'])
     with pytest.raises(FileNotFoundError, match="lists 'ghost'"):
-        paintnet.PaintNetDataset(tmp_path, 'cuboids', scale=1.0)
+        PaintNetDataset(tmp_path, 'cuboids', scale=1.0)
     (tmp_path / 'cuboids' / 'train_split.json').write_text('{"not": "a list"}')
     with pytest.raises(paintnet.PaintNetFormatError, match='JSON list'):
         paintnet.read_split(tmp_path, 'cuboids', 'train')

@@ -207,7 +207,7 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
 
     from foldpath_ros.data.canonical import from_canonical, to_canonical
     from foldpath_ros.data.normalize import Normalization
-    from foldpath_ros.data.paintnet import collate_samples, PaintNetDataset
+    from foldpath_ros.data.paintnet_dataset import collate_samples, PaintNetDataset
     from foldpath_ros.metrics.predictions import write_prediction
     from foldpath_ros.model.checkpoint import load_checkpoint
 

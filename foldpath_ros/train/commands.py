@@ -142,7 +142,8 @@ def _stream_data(config, model_config, dist_info, total_samples):
 
 def _folder_data(root, config, model_config, dist_info):
     """Return ``(train_data, heldout_items, scale, categories)`` for a PaintNet folder."""
-    from foldpath_ros.data import paintnet
+    from foldpath_ros.data.paintnet import dataset_scale_factor
+    from foldpath_ros.data.paintnet_dataset import PaintNetDataset
 
     from .sources import MapData
 
@@ -153,15 +154,13 @@ def _folder_data(root, config, model_config, dist_info):
     if not categories:
         raise ValueError(f'--data {root}: none of the categories {list(config.categories)} '
                          'has a folder there')
-    scale = paintnet.dataset_scale_factor(root, categories)
-    train_set = paintnet.PaintNetDataset(root, categories, 'train',
-                                         num_points=model_config.num_points, scale=scale,
-                                         resample_each_epoch=True, centre=config.centre)
+    scale = dataset_scale_factor(root, categories)
+    train_set = PaintNetDataset(root, categories, 'train', num_points=model_config.num_points,
+                                scale=scale, resample_each_epoch=True, centre=config.centre)
     heldout = []
     if dist_info.is_main:
-        test_set = paintnet.PaintNetDataset(root, categories, 'test',
-                                            num_points=model_config.num_points, scale=scale,
-                                            centre=config.centre)
+        test_set = PaintNetDataset(root, categories, 'test', num_points=model_config.num_points,
+                                   scale=scale, centre=config.centre)
         count = min(config.heldout_size, len(test_set))
         # evenly spread over the test split (which lists categories one after another)
         picks = sorted({int(i) for i in
