@@ -351,8 +351,9 @@ class Trainer:
         prediction (fraction of samples within the F-score's δ = ``DELTA`` normalised units
         and θ = ``THETA_DEG``, ``foldpath_ros.metrics.ap_dtw``; 0 if unmatched).
         ``recall50``: fraction of GT paths whose matched prediction has ``fproxy >= 0.5`` and
-        confidence >= 0.5; ``precision50``: fraction of predictions
-        with confidence >= 0.5 that are such a match.
+        confidence >= 0.5; ``precision50``: fraction of predictions with confidence >= 0.5
+        that are such a match. The forward pass is the training one with the path head for
+        every query at all ``T`` (``self.heldout_loss``).
         """
         if not self.heldout_items:
             return {}
@@ -384,10 +385,10 @@ class Trainer:
             f_total += float(fscore.sum())
             good_total += int(((fscore >= 0.5) & confident).sum())
             conf_total += int((confidences >= 0.5).sum())
-        out = {key: value / matched_total for key, value in sums.items()}
-        out.update(fproxy=f_total / max(gt_total, 1), recall50=good_total / max(gt_total, 1),
-                   precision50=good_total / max(conf_total, 1))
-        return out
+        result = {key: value / matched_total for key, value in sums.items()}
+        result.update(fproxy=f_total / max(gt_total, 1), recall50=good_total / max(gt_total, 1),
+                      precision50=good_total / max(conf_total, 1))
+        return result
 
     # ------------------------------------------------------------------ the run
 
