@@ -1,20 +1,24 @@
 """
 The ``foldpath`` command: offline data generation, training, evaluation and planning.
 
-Each subcommand lives beside the code it drives; a module listed in :data:`COMMAND_MODULES`
+Each subcommand lives beside the code it drives; each module in :data:`COMMAND_MODULES`
 exposes ``register(subparsers)``, which adds its parsers with ``set_defaults(func=...)``.
 Heavy imports (torch, trimesh) happen inside the command functions, so ``foldpath --help``
 stays fast.
 """
 import argparse
-import importlib
 import sys
 
+from foldpath_ros import plan_command
+from foldpath_ros.data import commands as data_commands
+from foldpath_ros.metrics import commands as metrics_commands
+from foldpath_ros.train import commands as train_commands
+
 COMMAND_MODULES = (
-    'foldpath_ros.data.commands',     # gen-data, show-sample
-    'foldpath_ros.train.commands',    # train
-    'foldpath_ros.metrics.commands',  # eval, score
-    'foldpath_ros.plan_command',      # plan
+    data_commands,     # gen-data, show-sample
+    train_commands,    # train
+    metrics_commands,  # eval, score
+    plan_command,      # plan
 )
 
 
@@ -24,13 +28,7 @@ def build_parser():
         prog='foldpath',
         description='FoldPath spray-path generation: data, training, evaluation, planning.')
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND')
-    for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as error:
-            if error.name != name:
-                raise
-            continue  # that capability has not landed yet
+    for module in COMMAND_MODULES:
         module.register(subparsers)
     return parser
 

@@ -1,6 +1,5 @@
 """
-The arc-length low-pass applied to network paths before retiming
-(foldpath_ros.execution.path_filter).
+The arc-length low-pass applied to network paths before retiming (execution.path_filter).
 
 Checked on constructed paths with known answers: a straight line is left alone, a clean
 raster loses at most the predicted ``sigma**2 / (2 r)`` at its U-turns, millimetre zigzag (the

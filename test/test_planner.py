@@ -50,12 +50,10 @@ def plan(planner, points):
 
 
 @pytest.mark.parametrize('field,value,message', [
-    ('confidence_threshold', 1.5, 'confidence_threshold must lie in'),
-    ('confidence_threshold', -0.1, 'confidence_threshold must lie in'),
+    ('confidence_threshold', 1.5, 'confidence_threshold must be a finite number in'),
+    ('confidence_threshold', -0.1, 'confidence_threshold must be a finite number in'),
     ('max_paths', 0, 'max_paths must be an integer'),
     ('num_waypoints', 1, 'num_waypoints must be an integer'),
-    ('nozzle_axis', 'z', 'nozzle_axis must be one of'),
-    ('tcp_standoff', -0.1, 'tcp_standoff must be'),
     ('spray_speed', -0.3, 'spray_speed must be a positive'),
     ('spray_speed', float('nan'), 'spray_speed must be a positive'),
     ('max_jerk', 0.0, 'max_jerk must be a positive'),
@@ -69,13 +67,13 @@ def plan(planner, points):
 def test_settings_validation(field, value, message):
     """Every bad setting raises ValueError naming the field."""
     with pytest.raises(ValueError, match=message):
-        PlannerSettings(**{field: value})
+        PlannerSettings().replace(**{field: value})
 
 
 def test_settings_map_to_retime_limits():
     """The retime limits carry the settings' values."""
-    limits = PlannerSettings(spray_speed=0.4, max_jerk=15.0, control_period=0.02)\
-        .retime_limits()
+    limits = PlannerSettings().replace(spray_speed=0.4, max_jerk=15.0, control_period=0.02)\
+        .limits
     assert (limits.spray_speed, limits.max_jerk, limits.control_period) == (0.4, 15.0, 0.02)
 
 
@@ -136,8 +134,9 @@ def test_trajectories_follow_their_paths(plan):
     for path, trajectory in zip(plan.paths, plan.trajectories):
         assert np.linalg.norm(trajectory.positions[0] - path[0, :3]) < 5e-3
         assert np.linalg.norm(trajectory.positions[-1] - path[-1, :3]) < 5e-3
-        assert trajectory.max_speed <= settings.spray_speed * (1 + 1e-6)
-        np.testing.assert_allclose(np.diff(trajectory.t), settings.control_period, atol=1e-9)
+        assert trajectory.max_speed <= settings.limits.spray_speed * (1 + 1e-6)
+        np.testing.assert_allclose(np.diff(trajectory.t), settings.limits.control_period,
+                                   atol=1e-9)
 
 
 def _by_query(plan):
@@ -425,7 +424,7 @@ def test_a_path_whose_spray_direction_flips_is_split_not_dropped():
         retime_path(path)
     pieces = split_at_flips(path, np.radians(135.0))
     assert [len(piece) for piece in pieces] == [40, 40]
-    settings = PlannerSettings(control_period=0.01)
+    settings = PlannerSettings().replace(control_period=0.01)
     other = _stroke(offset=0.1)
     result = order_and_retime([other, path], [0, 1], settings, workers=1)
     assert sorted(result.origins.tolist()) == [0, 1, 1] and result.split == [(1, 2)]

@@ -127,22 +127,21 @@ def test_tangent_parallel_to_spray_carries_previous_axis():
                                atol=1e-9)
 
 
-def _plan(paths, standoff=0.0, control_period=0.01):
+def _plan(paths, control_period=0.01):
     limits = RetimeLimits(control_period=control_period)
     trajectories = [retime_path(path, limits) for path in paths]
     return Plan(plan_id='abc', paths=paths, confidences=np.linspace(0.9, 0.6, len(paths)),
                 trajectories=trajectories, query_indices=np.arange(len(paths)),
                 was_reversed=np.zeros(len(paths), bool), timings={}, transit_distance=0.0,
-                cell_time=0.0, settings=PlannerSettings(tcp_standoff=standoff,
-                                                        control_period=control_period),
+                cell_time=0.0, settings=PlannerSettings().replace(control_period=control_period),
                 num_input_points=0, num_finite_points=0, centre=np.zeros(3), scale=1.0)
 
 
 def test_path_and_trajectory_messages():
     """Headers copied, pose stamps = stamp + t, transforms = TCP poses, twists finite."""
-    plan = _plan([_straight(), _raster()], standoff=0.12)
+    plan = _plan([_straight(), _raster()])
     header = Header(frame_id='part', stamp=Time(sec=100, nanosec=900_000_000))
-    bundle = messages.plan_messages(plan, header)
+    bundle = messages.plan_messages(plan, header, tcp_standoff=0.12)
     assert len(bundle.paths) == len(bundle.trajectories) == 2
     for path_msg, trajectory_msg, trajectory in zip(bundle.paths, bundle.trajectories,
                                                     plan.trajectories):
@@ -234,10 +233,10 @@ def test_cdr_bytes_equal_the_object_messages(frame):
 
 def test_serialized_plan_messages_match():
     """plan_messages(serialized=True) gives the bytes of the object messages."""
-    plan = _plan([_straight(), _raster()], standoff=0.05)
+    plan = _plan([_straight(), _raster()])
     header = Header(frame_id='part', stamp=Time(sec=1, nanosec=5))
-    objects = messages.plan_messages(plan, header)
-    raw = messages.plan_messages(plan, header, serialized=True)
+    objects = messages.plan_messages(plan, header, tcp_standoff=0.05)
+    raw = messages.plan_messages(plan, header, tcp_standoff=0.05, serialized=True)
     for k in range(2):
         assert deserialize_message(raw.paths[k], Path) == objects.paths[k]
         assert deserialize_message(raw.trajectories[k], MultiDOFJointTrajectory) == \

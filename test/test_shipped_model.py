@@ -188,7 +188,7 @@ def test_plan_shapes_and_selection(planner, measurements, category, seed):
     assert {int(q) for q in plan.query_indices} | unretimed == set(expected.tolist())
     np.testing.assert_allclose(confidences, network[plan.query_indices], atol=1e-5)
 
-    period = settings.control_period
+    period = settings.limits.control_period
     for path, trajectory in zip(plan.paths, plan.trajectories):
         times = np.asarray(trajectory.t)
         assert times[0] == 0.0 and np.all(np.diff(times) > 0)
@@ -199,7 +199,7 @@ def test_plan_shapes_and_selection(planner, measurements, category, seed):
         np.testing.assert_allclose(np.linalg.norm(trajectory.directions, axis=1), 1.0,
                                    atol=1e-6)
         assert trajectory.spraying.shape == times.shape
-        assert trajectory.max_speed <= settings.spray_speed * (1 + 1e-3)
+        assert trajectory.max_speed <= settings.limits.spray_speed * (1 + 1e-3)
     assert record['num_paths'] == k and record['trajectories'] == k
 
 

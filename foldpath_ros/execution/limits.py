@@ -8,6 +8,7 @@ caller hands it (the limits, validated on construction, and the path, validated 
 from dataclasses import dataclass, field
 import math
 
+from foldpath_ros.checks import setting, validate
 import numpy as np
 
 # Positions closer than this (m) to the previous kept pose are merged into it.
@@ -24,18 +25,6 @@ class RetimeError(ValueError):
     """A path that cannot be retimed within the limits (or whose fit degenerated)."""
 
 
-def _check_number(name, value, minimum=0.0, strict=True):
-    """Return ``value`` as a float after checking it is finite and above ``minimum``."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f'RetimeLimits.{name} must be a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value) or (value <= minimum if strict else value < minimum):
-        relation = '>' if strict else '>='
-        raise ValueError(f'RetimeLimits.{name} must be finite and {relation} {minimum:g}, '
-                         f'got {value!r}')
-    return value
-
-
 @dataclass(frozen=True)
 class RetimeLimits:
     """
@@ -44,45 +33,41 @@ class RetimeLimits:
     The defaults suit an industrial spray gun on a 6-axis arm: 0.3 m/s spray speed (typical
     for air spray guns, 0.2-0.5 m/s), 2 m/s^2 and 20 m/s^3 at the TCP (well inside what the
     arm delivers, gentle enough for a uniform film), 3 rad/s and 30 rad/s^2 for the spray
-    direction, and a 4 ms controller period (ABB EGM, KUKA RSI).
+    direction, and a 4 ms controller period (ABB EGM, KUKA RSI). Each field's description and
+    range (:func:`foldpath_ros.checks.setting`) is also what the planner node declares.
     """
 
-    # TCP speed (m/s) while spraying; also the overall speed limit.
-    spray_speed: float = 0.3
-    # Cartesian acceleration limit (m/s^2) of the deposition point.
-    max_acceleration: float = 2.0
-    # Cartesian jerk limit (m/s^3).
-    max_jerk: float = 20.0
-    # Angular velocity limit (rad/s) of the spray direction.
-    max_angular_velocity: float = 3.0
-    # Angular acceleration limit (rad/s^2) of the spray direction.
-    max_angular_acceleration: float = 30.0
-    # Sample period (s) of the output, the robot controller's period.
-    control_period: float = 0.004
-    # Straight extension (m) along each end tangent, not sprayed, for ramps off the part.
-    overtravel: float = 0.0
-    # Largest noise (m, standard deviation per coordinate) of the input deposition points
-    # that is smoothed away; the level smoothed is the smaller of this and the level
-    # estimated from the path itself. 0: interpolate the poses.
-    position_noise: float = 0.5e-3
-    # The same for the spray directions (rad, standard deviation per component).
-    direction_noise: float = math.radians(1.0)
-    # Largest accepted distance (m) between the trajectory and the input polyline, beyond the
-    # 3 standard deviations of pose noise the smoothing removes (noisy vertices lie off the
-    # true path themselves).
-    max_deviation: float = 5e-3
+    # Also the overall speed limit.
+    spray_speed: float = setting(0.3, 'Constant TCP speed while spraying (m/s)', 0.001, 5.0)
+    # Of the deposition point.
+    max_acceleration: float = setting(2.0, 'TCP acceleration limit (m/s^2)', 0.001, 100.0)
+    max_jerk: float = setting(20.0, 'TCP jerk limit (m/s^3)', 0.001, 10000.0)
+    max_angular_velocity: float = setting(3.0, 'Spray direction rate limit (rad/s)',
+                                          0.001, 100.0)
+    max_angular_acceleration: float = setting(
+        30.0, 'Spray direction acceleration limit (rad/s^2)', 0.001, 10000.0)
+    # The robot controller's period.
+    control_period: float = setting(0.004, 'Sample period of the retimed trajectories (s)',
+                                    0.001, 1.0)
+    # Not sprayed, so that ramps happen off the part.
+    overtravel: float = setting(0.0, 'Straight extension along each end tangent (m)', 0.0)
+    # The level smoothed is the smaller of this and the level estimated from the path
+    # itself. 0: interpolate the poses.
+    position_noise: float = setting(
+        0.5e-3, 'Largest noise of the input deposition points that is smoothed away (m, '
+        'standard deviation per coordinate)', 0.0)
+    direction_noise: float = setting(
+        math.radians(1.0), 'Largest noise of the input spray directions that is smoothed '
+        'away (rad, standard deviation per component)', 0.0)
+    # Noisy vertices lie off the true path themselves, hence the 3 standard deviations.
+    max_deviation: float = setting(
+        5e-3, 'Largest accepted distance between the trajectory and the input polyline, '
+        'beyond 3 standard deviations of the pose noise the smoothing removes (m)',
+        positive=True)
 
     def __post_init__(self):
         """Validate every field; raise ValueError naming the field."""
-        for name in ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
-                     'max_angular_acceleration', 'control_period', 'max_deviation'):
-            object.__setattr__(self, name, _check_number(name, getattr(self, name)))
-        for name in ('overtravel', 'position_noise', 'direction_noise'):
-            object.__setattr__(self, name, _check_number(name, getattr(self, name),
-                                                         strict=False))
-        if self.control_period > 1.0:
-            raise ValueError(f'RetimeLimits.control_period must be <= 1 s, '
-                             f'got {self.control_period!r}')
+        validate(self, 'RetimeLimits.')
 
 
 @dataclass

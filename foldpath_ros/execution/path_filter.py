@@ -29,6 +29,7 @@ straight segments are unchanged.
 
 import math
 
+from foldpath_ros.checks import check, Rule
 from foldpath_ros.data.sampling import arc_length, resample_path, unit_directions
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -39,17 +40,8 @@ GRID_FRACTION = 0.25
 MAX_GRID = 20_000
 # Gaussian support, in standard deviations.
 TRUNCATE = 4.0
-
-
-def check_sigma(sigma, name='path smoothing', maximum=math.inf):
-    """Return ``sigma`` as a float after checking it is a finite number in [0, maximum] m."""
-    if isinstance(sigma, bool) or not isinstance(sigma, (int, float, np.integer, np.floating)):
-        raise ValueError(f'{name} must be a number of metres, got {sigma!r}')
-    sigma = float(sigma)
-    if not math.isfinite(sigma) or not 0.0 <= sigma <= maximum:
-        bound = f'in [0, {maximum:g}] m' if math.isfinite(maximum) else '>= 0 m'
-        raise ValueError(f'{name} must be finite and {bound}, got {sigma!r}')
-    return sigma
+#: What a filter width accepts (its check: ``checks.check(name, sigma, SIGMA)``).
+SIGMA = Rule('Gaussian low-pass standard deviation along the arc length (m)', 'double', 0.0)
 
 
 def smooth_path(path, sigma):
@@ -60,7 +52,7 @@ def smooth_path(path, sigma):
     float64). Positions are metres, directions unit vectors (renormalised after filtering).
     Raises ValueError for a path that is not ``(T, 6)`` with T >= 2 finite rows.
     """
-    sigma = check_sigma(sigma)
+    sigma = check('path smoothing', sigma, SIGMA)
     path = np.asarray(path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != 6 or len(path) < 2:
         raise ValueError(f'a path must be (T, 6) with T >= 2, got shape {path.shape}')
@@ -88,4 +80,4 @@ def smooth_path(path, sigma):
     return resample_path(filtered, 2.0 * arc / length - 1.0)  # (T, 6)
 
 
-__all__ = ['smooth_path', 'check_sigma']
+__all__ = ['smooth_path', 'SIGMA']

@@ -153,7 +153,7 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
     candidates = list(candidates)
     origins = {}  # piece index -> the candidate it was split from
     split = []
-    limits = settings.retime_limits()
+    limits = settings.limits
     relax = 2.0 * max(settings.path_smoothing, 0.01) if settings.relax_retime else 0.0
     looser = replace(limits, max_deviation=RELAX_DEVIATION * limits.max_deviation)
     note = (f'smoothed {1e3 * relax:.0f} mm and max_deviation '

@@ -26,8 +26,9 @@ from dataclasses import dataclass, field
 import math
 from pathlib import Path
 
+from foldpath_ros.checks import check
 from foldpath_ros.execution import retime_all, smooth_path
-from foldpath_ros.execution.path_filter import check_sigma
+from foldpath_ros.execution.path_filter import SIGMA
 from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
@@ -72,7 +73,7 @@ class ScoreOptions:
                 raise ValueError(f'{name} must be a positive number, got {value!r}')
         if not 0 < self.theta_deg < 180:
             raise ValueError(f'theta_deg must be in (0, 180), got {self.theta_deg}')
-        check_sigma(self.path_smoothing)
+        check('path_smoothing', self.path_smoothing, SIGMA)
         for name in ('workers', 'max_samples', 'coverage_samples', 'keep_samples'):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, int) or value < 0 or

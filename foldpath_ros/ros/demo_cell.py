@@ -61,7 +61,7 @@ def load_part(args):
     from foldpath_ros.data.surface import sample_surface
 
     if args.mesh:
-        from foldpath_ros.plan_command import load_part_points
+        from foldpath_ros.data.part_files import load_part_points
 
         points, mesh = load_part_points(args.mesh, args.units, args.points, args.seed)
         if mesh is None:
@@ -165,8 +165,8 @@ class DemoCell(Node):
 
 def run(args):
     """Run the demo; return the exit status (raises DemoError on a failed step)."""
-    from foldpath_ros.plan_command import format_table
-    from foldpath_ros.plan_figure import render_plan
+    from foldpath_ros.planner import format_table
+    from foldpath_ros.planner.figure import render_plan
 
     points, vertices, faces, description = load_part(args)
     cell = DemoCell()

@@ -20,7 +20,6 @@ Pure functions over message objects: no node, no ``rclpy.init``. Conventions (DE
 from dataclasses import dataclass
 
 from builtin_interfaces.msg import Duration, Time
-from foldpath_ros.planner import NOZZLE_AXES
 from foldpath_ros.ros import cdr
 from geometry_msgs.msg import Point, PoseStamped, Quaternion, Transform, Twist, Vector3
 from nav_msgs.msg import Path
@@ -55,6 +54,10 @@ def copy_header(header, frame_id=None):
     """Return a copy of ``header`` (its frame replaced by ``frame_id`` when given)."""
     return Header(stamp=Time(sec=header.stamp.sec, nanosec=header.stamp.nanosec),
                   frame_id=header.frame_id if frame_id is None else frame_id)
+
+
+#: The signed tool axes that can point along the spray direction (the ``nozzle_axis`` values).
+NOZZLE_AXES = ('+x', '-x', '+y', '-y', '+z', '-z')
 
 
 def _nozzle_axis_index(nozzle_axis):
@@ -395,17 +398,15 @@ class PlanMessages:
     markers: MarkerArray
 
 
-def plan_messages(plan, header, tcp_standoff=None, nozzle_axis=None, serialized=False):
+def plan_messages(plan, header, tcp_standoff=0.0, nozzle_axis='+z', serialized=False):
     """
     Return :class:`PlanMessages` for ``plan`` with ``header`` (stamp and frame) on each.
 
-    ``tcp_standoff`` and ``nozzle_axis`` default to the plan's settings. With ``serialized``
+    ``tcp_standoff`` (m) and ``nozzle_axis`` are the node's parameters. With ``serialized``
     the paths and trajectories are CDR bytes (``foldpath_ros.ros.cdr``, identical on the
     wire, ~100x faster to build), ready for ``Publisher.publish``.
     """
-    settings = plan.settings
-    standoff = settings.tcp_standoff if tcp_standoff is None else float(tcp_standoff)
-    axis = settings.nozzle_axis if nozzle_axis is None else nozzle_axis
+    standoff, axis = float(tcp_standoff), nozzle_axis
     to_path = cdr.serialize_path if serialized else path_message
     to_trajectory = cdr.serialize_trajectory if serialized else trajectory_message
     paths, trajectories, spray = [], [], []

@@ -21,14 +21,13 @@ import uuid
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from foldpath_ros.execution import parallel
-from foldpath_ros.planner import (PlanCancelled, PlanInputError, Planner, PlannerSettings,
-                                  shipped_model_path)
+from foldpath_ros.planner import PlanCancelled, PlanInputError, Planner, PlannerSettings
 from foldpath_ros.ros import messages, parameters
-from foldpath_ros.ros.cloud import CloudError, decode_cloud, MAX_CLOUD_POINTS
+from foldpath_ros.ros.cloud import CloudError, decode_cloud
 from foldpath_ros.ros.dds_profile import install_writer_profile, lost_clouds_hint
 from foldpath_ros.ros.diagnostics import plan_summary, planner_status
-from foldpath_ros.ros.parameters import (RELIABILITIES, SETTINGS_PARAMETERS, SPECS,
-                                         valid_frame_id)
+from foldpath_ros.ros.parameters import (NodeOptions, OPTION_PARAMETERS, SETTINGS_PARAMETERS,
+                                         shipped_model_path, SPECS, valid_frame_id)
 from nav_msgs.msg import Path as PathMessage
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
@@ -141,7 +140,7 @@ class PlannerNode(Node):
         """Declare model_path/device, load the model, then declare the rest with its sizes."""
         parameters.coerce_overrides(self)
         self._model_path = self._declare('model_path', shipped_model_path()).value
-        device = self._declare('device', 'cpu').value
+        device = self._declare('device').value
         try:
             self.planner = Planner.from_checkpoint(self._model_path, device=device)
         except (OSError, ValueError, RuntimeError, KeyError) as error:
@@ -149,65 +148,58 @@ class PlannerNode(Node):
             if self._model_path not in text:
                 text = f'{self._model_path}: {text}'
             raise StartupError(f'cannot load model {text}') from None
+        # The model's sizes set these defaults (and the ranges of the first and last).
         config = self.planner.config
-        defaults = PlannerSettings()
         first_centroids = config.encoder.set_abstraction[0].num_centroids
         self._declare('input_points', int(config.num_points), first_centroids,
                       max(65536, config.num_points))
-        self._declare('max_cloud_points', MAX_CLOUD_POINTS)
-        self._declare('cloud_reliability', 'best_effort')
-        self._declare('max_paths', min(defaults.max_paths, config.num_queries))
-        self._declare('num_waypoints', int(config.test_waypoints), 2,
-                      max(4096, config.test_waypoints))
-        self._declare('auto_plan', True)
-        self._declare('frame_id', '')
-        self._declare('retime_workers', 0)
-        self._declare('replan_timeout', 60.0)
-        for name in SETTINGS_PARAMETERS:
-            if not self.has_parameter(name):
-                self._declare(name, getattr(defaults, name))
+        self._declare('max_paths', min(SPECS['max_paths'].default, config.num_queries))
+        self._declare('num_waypoints', int(config.test_waypoints), None,
+                      max(SPECS['num_waypoints'].rule.high, config.test_waypoints))
+        for spec in parameters.PARAMETERS:
+            if not self.has_parameter(spec.name):
+                self._declare(spec.name)
         self.add_pre_set_parameters_callback(parameters.pre_set)
-        reliability = self.get_parameter('cloud_reliability').value
-        if reliability not in RELIABILITIES:
-            raise StartupError(f'cloud_reliability must be one of {RELIABILITIES}, '
-                               f'got {reliability!r}')
-        try:
-            self._settings()
-        except ValueError as error:
-            raise StartupError(f'invalid parameters: {error}') from None
-        frame = self.get_parameter('frame_id').value
-        if frame and valid_frame_id(frame):
-            raise StartupError(f'frame_id {valid_frame_id(frame)}')
         for name in SPECS:
             reason = parameters.range_violation(self, self.get_parameter(name))
             if reason:
                 raise StartupError(f'invalid parameter: {reason}')
+        try:
+            self._options()
+            self._settings()
+        except ValueError as error:
+            raise StartupError(f'invalid parameters: {error}') from None
 
-    def _declare(self, name, default, low=None, high=None):
-        return self.declare_parameter(name, default,
-                                      parameters.descriptor(SPECS[name], low, high))
+    def _declare(self, name, default=None, low=None, high=None):
+        """Declare ``name`` from its spec (``default``, ``low``, ``high`` override it)."""
+        spec = SPECS[name]
+        return self.declare_parameter(name, spec.default if default is None else default,
+                                      parameters.descriptor(spec, low, high))
 
     def _settings(self, overrides=None):
         """Return PlannerSettings from the current parameters (plus ``overrides``)."""
         values = {name: self.get_parameter(name).value for name in SETTINGS_PARAMETERS}
-        values.update(overrides or {})
-        return PlannerSettings(**values)
+        values.update({name: value for name, value in (overrides or {}).items()
+                       if name in SETTINGS_PARAMETERS})
+        return PlannerSettings().replace(**values)
+
+    def _options(self, overrides=None):
+        """Return the node's own NodeOptions from the current parameters (plus ``overrides``)."""
+        values = {name: self.get_parameter(name).value for name in OPTION_PARAMETERS}
+        values.update({name: value for name, value in (overrides or {}).items()
+                       if name in OPTION_PARAMETERS})
+        return NodeOptions(**values)
 
     def _validate_parameters(self, changes):
-        """On-set callback: refuse any change that makes the settings invalid."""
-        overrides = {}
+        """On-set callback: refuse any change that makes the settings or options invalid."""
         for parameter in changes:
             reason = parameters.range_violation(self, parameter)
             if reason:
                 return SetParametersResult(successful=False, reason=reason)
-            if parameter.name in SETTINGS_PARAMETERS:
-                overrides[parameter.name] = parameter.value
-            elif parameter.name == 'frame_id' and parameter.value:
-                reason = valid_frame_id(parameter.value)
-                if reason:
-                    return SetParametersResult(successful=False, reason=f'frame_id {reason}')
+        overrides = {parameter.name: parameter.value for parameter in changes}
         try:
             self._settings(overrides)
+            self._options(overrides)
         except (TypeError, ValueError) as error:
             return SetParametersResult(successful=False, reason=str(error))
         return SetParametersResult(successful=True)
@@ -333,7 +325,7 @@ class PlannerNode(Node):
                 return False
         try:
             points = decode_cloud(msg, max_points=self.get_parameter('max_cloud_points').value)
-            points = self.planner.prepare_points(points, self._settings())
+            points = self.planner.prepare_points(points, self._settings())  # the only time
         except CloudError as error:
             self._reject('malformed cloud', str(error))
             return False
@@ -353,7 +345,7 @@ class PlannerNode(Node):
         plan_id = uuid.uuid4().hex[:12]
         try:
             plan = self.planner.plan(points, settings, decode_ms=decode_ms, plan_id=plan_id,
-                                     cancelled=self._shutting_down)
+                                     cancelled=self._shutting_down, prepared=True)
         except PlanInputError as error:
             # A refused cloud never displaces the last good one: replan goes on with it.
             self._reject('unusable points', str(error))
@@ -365,7 +357,9 @@ class PlannerNode(Node):
         override = self.get_parameter('frame_id').value
         out_header = messages.copy_header(header, override or None)
         start = time.perf_counter()
-        bundle = messages.plan_messages(plan, out_header, serialized=True)
+        options = self._options()
+        bundle = messages.plan_messages(plan, out_header, options.tcp_standoff,
+                                        options.nozzle_axis, serialized=True)
         plan.timings['messages'] = (time.perf_counter() - start) * 1e3
         self._publish(bundle, out_header)
         plan.timings['publish'] = (time.perf_counter() - start) * 1e3 - plan.timings['messages']

@@ -1,8 +1,14 @@
 """
-The planner node's parameters: one table of names, types, ranges and help, and its rules.
+The planner node's parameters: generated from the settings' own fields, plus two ROS rules.
 
-:data:`PARAMETERS` is the single description of every parameter the node declares (its
-``--help`` text and the descriptors come from it). Two rules go beyond rclpy's own checks:
+Every parameter is a field declared once with :func:`foldpath_ros.checks.setting` (name, type,
+default, description, range): the node's own options in :class:`NodeOptions` (here, ROS-only:
+the model, the cloud subscription, the output frame and tool), the planner's in
+``PlannerSettings`` and the retiming limits in ``RetimeLimits``. :data:`PARAMETERS` (the
+descriptors, ``--help``) is built from those fields, and the same fields validate every
+value, so the node and the core accept exactly the same values. The default of a retiming
+limit is the planner's (``PlannerSettings().limits``: a 10 ms control period). Two rules go
+beyond rclpy's own checks:
 
 - **Integer literals for double parameters** are accepted (``ros2 param set /planner
   max_jerk 50``, ``-p max_jerk:=50``): a pre-set callback, and a pass over the command-line
@@ -10,80 +16,20 @@ The planner node's parameters: one table of names, types, ranges and help, and i
 - **Ranges are exact**: rclpy accepts a double up to a relative 1e-6 beyond its range
   (``spray_speed`` 5.0000001 against a maximum of 5.0); :func:`range_violation` refuses it.
 """
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 import math
+from pathlib import Path
 
+from foldpath_ros.checks import Rule, rules, setting, validate
+from foldpath_ros.execution import RetimeLimits
+from foldpath_ros.planner import PlannerSettings, shipped_model_path as find_shipped_model
+from foldpath_ros.ros.cloud import MAX_CLOUD_POINTS
+from foldpath_ros.ros.messages import NOZZLE_AXES
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
 RELIABILITIES = ('best_effort', 'reliable')
 DEVICES_HELP = "'cpu', 'cuda', 'cuda:N' or 'auto'"
-
-
-@dataclass(frozen=True)
-class Spec:
-    """One parameter: kind ('double', 'int', 'string', 'bool'), range, help, read-only."""
-
-    name: str
-    kind: str
-    text: str
-    low: float = None
-    high: float = None
-    read_only: bool = False
-    constraints: str = ''
-
-
-PARAMETERS = (
-    Spec('model_path', 'string', 'FoldPath checkpoint: X.safetensors with X.json beside it '
-         '(default: the shipped models/foldpath_small.safetensors)', read_only=True),
-    Spec('device', 'string', 'Inference device', read_only=True, constraints=DEVICES_HELP),
-    Spec('input_points', 'int', 'Points the cloud is farthest-point-sampled to (default: the '
-         "model's training size)", read_only=True),
-    Spec('max_cloud_points', 'int', 'Clouds above this many points are decimated with a '
-         'uniform stride while decoding (bounded memory)', 1000, 100_000_000, read_only=True),
-    Spec('cloud_reliability', 'string', 'Reliability of the cloud subscription (sensor-data '
-         'QoS, depth 1)', read_only=True, constraints=' or '.join(RELIABILITIES)),
-    Spec('confidence_threshold', 'double', 'Paths below this confidence are dropped', 0.0, 1.0),
-    Spec('max_paths', 'int', 'At most this many paths, most confident first', 1, 1024),
-    Spec('num_waypoints', 'int', 'Waypoints per path asked of the network', 2, 4096),
-    Spec('auto_plan', 'bool', 'Plan every incoming cloud (false: only on the replan service)'),
-    Spec('frame_id', 'string', "Frame of the outputs; empty: the input cloud's frame",
-         constraints='no whitespace'),
-    Spec('nozzle_axis', 'string', 'Tool axis along the spray direction',
-         constraints='+x, -x, +y, -y, +z, -z'),
-    Spec('tcp_standoff', 'double', 'TCP = deposition point - tcp_standoff * spray direction '
-         '(m)', 0.0, 1.0),
-    Spec('spray_speed', 'double', 'Constant TCP speed while spraying (m/s)', 0.001, 5.0),
-    Spec('max_acceleration', 'double', 'TCP acceleration limit (m/s^2)', 0.001, 100.0),
-    Spec('max_jerk', 'double', 'TCP jerk limit (m/s^3)', 0.001, 10000.0),
-    Spec('max_angular_velocity', 'double', 'Spray direction rate limit (rad/s)', 0.001, 100.0),
-    Spec('max_angular_acceleration', 'double', 'Spray direction acceleration limit (rad/s^2)',
-         0.001, 10000.0),
-    Spec('control_period', 'double', 'Sample period of the published trajectories (s)',
-         0.001, 1.0),
-    Spec('path_smoothing', 'double', 'Gaussian low-pass of each network path along its arc '
-         'length before retiming (m, standard deviation; 0: raw poses)', 0.0, 1.0),
-    Spec('duplicate_distance', 'double', 'Paths whose mean distance to a more confident one '
-         'is below this are dropped as duplicates before retiming (m; 0: keep all)', 0.0, 1.0),
-    Spec('retime_path_budget', 'double', 'Longest retiming of one path (s; 0: no limit); a '
-         'path over it is cut and reported', 0.0, 600.0),
-    Spec('retime_plan_budget', 'double', 'Longest retiming of one plan (s; 0: no limit); paths '
-         'not done by then are cut and reported', 0.0, 3600.0),
-    Spec('relax_retime', 'bool', 'Retry a path the retimer refuses once, smoothed more and '
-         'with a twice looser deviation bound, before dropping it'),
-    Spec('retime_workers', 'int', 'Processes retiming the paths of a plan in parallel (0: one '
-         'per CPU core, at most 4; 1: in the planning thread)', 0, 64),
-    Spec('replan_timeout', 'double', 'Longest time a replan call waits for its plan (s)',
-         0.1, 3600.0),
-)
-SPECS = {spec.name: spec for spec in PARAMETERS}
-#: Parameters that map one-to-one onto PlannerSettings fields.
-SETTINGS_PARAMETERS = (
-    'confidence_threshold', 'max_paths', 'num_waypoints', 'input_points', 'nozzle_axis',
-    'tcp_standoff', 'spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
-    'max_angular_acceleration', 'control_period', 'path_smoothing', 'retime_workers',
-    'duplicate_distance', 'retime_path_budget', 'retime_plan_budget', 'relax_retime')
-DOUBLES = frozenset(spec.name for spec in PARAMETERS if spec.kind == 'double')
 
 
 def valid_frame_id(frame_id):
@@ -95,16 +41,110 @@ def valid_frame_id(frame_id):
     return None
 
 
+@dataclass(frozen=True)
+class NodeOptions:
+    """The node's own (ROS-only) parameters; validated on construction like the settings."""
+
+    model_path: str = setting(
+        '', 'FoldPath checkpoint: X.safetensors with X.json beside it (default: the shipped '
+        'models/foldpath_small.safetensors)')
+    device: str = setting('cpu', 'Inference device')
+    max_cloud_points: int = setting(
+        MAX_CLOUD_POINTS, 'Clouds above this many points are decimated with a uniform stride '
+        'while decoding (bounded memory)', 1000, 100_000_000)
+    cloud_reliability: str = setting(
+        'best_effort', 'Reliability of the cloud subscription (sensor-data QoS, depth 1)',
+        choices=RELIABILITIES)
+    auto_plan: bool = setting(
+        True, 'Plan every incoming cloud (false: only on the replan service)')
+    frame_id: str = setting('', "Frame of the outputs; empty: the input cloud's frame")
+    nozzle_axis: str = setting('+z', 'Tool axis along the spray direction', choices=NOZZLE_AXES)
+    tcp_standoff: float = setting(
+        0.0, 'TCP = deposition point - tcp_standoff * spray direction (m)', 0.0, 1.0)
+    replan_timeout: float = setting(
+        60.0, 'Longest time a replan call waits for its plan (s)', 0.1, 3600.0)
+
+    def __post_init__(self):
+        """Validate every field; raise ValueError naming the field."""
+        validate(self)
+        if self.frame_id and valid_frame_id(self.frame_id):
+            raise ValueError(f'frame_id {valid_frame_id(self.frame_id)}')
+
+
+def shipped_model_path():
+    """Return the shipped model: the package's share directory (ament index) first."""
+    folders = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        folders.append(Path(get_package_share_directory('foldpath_ros')) / 'models')
+    except Exception:  # noqa: B902 - not in an ament index (plain pip install) or no ament
+        pass
+    return find_shipped_model(folders)
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One parameter: its field's rule (kind, range, help), default, read-only, constraints."""
+
+    name: str
+    rule: Rule
+    default: object = None
+    read_only: bool = False
+    constraints: str = ''
+
+
+#: The retiming limits the node exposes (the rest keep RetimeLimits' defaults).
+LIMIT_PARAMETERS = ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
+                    'max_angular_acceleration', 'control_period')
+#: Parameters that map onto PlannerSettings (``PlannerSettings.replace`` names).
+SETTINGS_PARAMETERS = (
+    'confidence_threshold', 'max_paths', 'num_waypoints', 'input_points') + LIMIT_PARAMETERS + (
+    'path_smoothing', 'retime_workers', 'duplicate_distance', 'retime_path_budget',
+    'retime_plan_budget', 'relax_retime')
+#: The node's own parameters (NodeOptions fields).
+OPTION_PARAMETERS = tuple(rules(NodeOptions))
+#: Fixed at start-up.
+READ_ONLY = ('model_path', 'device', 'input_points', 'max_cloud_points', 'cloud_reliability')
+#: Parameter order in ``--help`` and the descriptors.
+ORDER = ('model_path', 'device', 'input_points', 'max_cloud_points', 'cloud_reliability',
+         'confidence_threshold', 'max_paths', 'num_waypoints', 'auto_plan', 'frame_id',
+         'nozzle_axis', 'tcp_standoff') + LIMIT_PARAMETERS + (
+         'path_smoothing', 'duplicate_distance', 'retime_path_budget', 'retime_plan_budget',
+         'relax_retime', 'retime_workers', 'replan_timeout')
+_CONSTRAINTS = {'device': DEVICES_HELP, 'frame_id': 'no whitespace'}
+
+
+def _specs():
+    unlisted = set(SETTINGS_PARAMETERS + OPTION_PARAMETERS) ^ set(ORDER)
+    if unlisted:
+        raise RuntimeError(f'parameters missing from ORDER or unknown: {sorted(unlisted)}')
+    table = {**rules(NodeOptions), **rules(PlannerSettings), **rules(RetimeLimits)}
+    defaults = {**asdict(NodeOptions()), **PlannerSettings().as_dict()}
+    specs = []
+    for name in ORDER:
+        rule = table[name][1]
+        constraints = _CONSTRAINTS.get(name, ', '.join(rule.choices or ()))
+        specs.append(Spec(name, rule, defaults[name], name in READ_ONLY, constraints))
+    return tuple(specs)
+
+
+PARAMETERS = _specs()
+SPECS = {spec.name: spec for spec in PARAMETERS}
+DOUBLES = frozenset(spec.name for spec in PARAMETERS if spec.rule.kind == 'double')
+
+
 def descriptor(spec, low=None, high=None):
     """Return the ``ParameterDescriptor`` of ``spec`` (``low``/``high`` override its range)."""
-    low = spec.low if low is None else low
-    high = spec.high if high is None else high
-    result = ParameterDescriptor(description=spec.text, read_only=spec.read_only,
+    rule = spec.rule
+    low = rule.low if low is None else low
+    high = rule.high if high is None else high
+    result = ParameterDescriptor(description=rule.text, read_only=spec.read_only,
                                  additional_constraints=spec.constraints)
-    if spec.kind == 'double' and low is not None:
+    if rule.kind == 'double' and low is not None and high is not None:
         result.floating_point_range = [FloatingPointRange(
             from_value=float(low), to_value=float(high), step=0.0)]
-    elif spec.kind == 'int' and low is not None:
+    elif rule.kind == 'int' and low is not None and high is not None:
         result.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
     return result
 
@@ -163,8 +203,10 @@ def usage(program='planner'):
         'parameters (-p NAME:=VALUE; read-only ones only at start-up):',
     ]
     for spec in PARAMETERS:
-        bounds = f' [{spec.low:g} .. {spec.high:g}]' if spec.low is not None else ''
+        rule = spec.rule
+        bounds = (f' [{rule.low:g} .. {rule.high:g}]'
+                  if rule.low is not None and rule.high is not None else '')
         extra = f' ({spec.constraints})' if spec.constraints else ''
         fixed = ', read-only' if spec.read_only else ''
-        lines.append(f'  {spec.name} ({kinds[spec.kind]}{fixed}){bounds}: {spec.text}{extra}')
+        lines.append(f'  {spec.name} ({kinds[rule.kind]}{fixed}){bounds}: {rule.text}{extra}')
     return '\n'.join(lines) + '\n'

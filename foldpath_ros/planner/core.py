@@ -14,74 +14,33 @@ The planner core: a point cloud in metres in, ordered and retimed spray paths ou
 4. run the network at ``num_waypoints`` values of ``s`` equispaced in [-1, 1], skipping the
    path head for queries under ``confidence_threshold``.
 5. keep paths with confidence >= threshold, at most ``max_paths``, highest confidence first.
-6. low-pass filter each one along its arc length (``foldpath_ros.path_filter``,
-   ``path_smoothing`` m): the network's millimetre zigzag would otherwise pin the speed.
-7. order them for execution (``foldpath_ros.ordering``), reversing paths where that is shorter.
-8. retime each one (``foldpath_ros.retime``, constant spray speed, jerk-limited), in
-   ``retime_workers`` processes (``foldpath_ros.parallel``).
-9. map everything back to metres in the cloud's frame.
+6. map them back to metres in the cloud's frame and low-pass filter each one along its arc
+   length (``path_smoothing`` m; steps 5-6 in :mod:`.postprocess`): the network's
+   millimetre zigzag would otherwise pin the speed.
+7. order them for execution, reversing paths where that is shorter, and retime each one
+   (constant spray speed, jerk-limited) in ``retime_workers`` processes
+   (:mod:`foldpath_ros.execution`).
 
+Step 1 is :meth:`Planner.prepare_points`; a caller that validated a cloud already (the node,
+on arrival) passes ``prepared=True`` to :meth:`Planner.plan`, so each cloud is prepared once.
 Nothing here imports ROS; the node in ``foldpath_ros.ros.node`` is a thin adapter.
 Bad input raises :class:`PlanInputError` (a ``ValueError``) saying what is wrong.
 """
-from dataclasses import dataclass, field
 import math
-from pathlib import Path
 import time
 import uuid
 
-from foldpath_ros.planner_settings import (_check_positive, NOZZLE_AXES,  # noqa: F401
-                                           PlannerSettings)
+from foldpath_ros.checks import check, Rule
+from foldpath_ros.planner.model_files import check_model_files
+from foldpath_ros.planner.plan import Plan
+from foldpath_ros.planner.postprocess import candidate_paths, NetworkFrame
+from foldpath_ros.planner.settings import PlannerSettings
 import numpy as np
 
-#: File name of the model shipped in ``models/`` (installed to ``share/foldpath_ros/models``).
-SHIPPED_MODEL = 'foldpath_small.safetensors'
 #: Coordinates beyond this (m) are refused: no part in metres lies there.
 MAX_COORDINATE = 1e7
-
-
-def shipped_model_path():
-    """
-    Return the path of the shipped model.
-
-    Looked up in the installed package share directory (ament index) first, then in the
-    source tree's ``models/``; the first existing file wins, else the first candidate.
-    """
-    candidates = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        candidates.append(Path(get_package_share_directory('foldpath_ros')) / 'models')
-    except Exception:  # noqa: B902 - not in an ament index (plain pip install) or no ament
-        pass
-    candidates.append(Path(__file__).resolve().parents[1] / 'models')
-    for folder in candidates:
-        if (folder / SHIPPED_MODEL).is_file():
-            return str(folder / SHIPPED_MODEL)
-    return str(candidates[0] / SHIPPED_MODEL)
-
-
-#: Model file formats people try that are not a foldpath_ros checkpoint.
-FOREIGN_MODEL_SUFFIXES = ('.pt', '.pth', '.ckpt', '.bin', '.onnx', '.pkl', '.pickle', '.h5',
-                          '.tar', '.zip', '.npz')
-
-
-def _check_model_files(path):
-    """Raise CheckpointError naming ``path`` when it cannot be a checkpoint on disk."""
-    from foldpath_ros.model.checkpoint import checkpoint_paths, CheckpointError
-
-    given = Path(path)
-    expected = 'a foldpath_ros checkpoint is X.safetensors with its config X.json beside it'
-    if given.suffix.lower() in FOREIGN_MODEL_SUFFIXES:
-        raise CheckpointError(f"{given}: '{given.suffix}' is not a supported model format "
-                              f'({expected}, as written by foldpath train)')
-    weights, config = checkpoint_paths(given)
-    if not weights.is_file():
-        also = '' if config.is_file() else f' (nor its config {config.name})'
-        raise CheckpointError(f'{given}: model weights {weights} not found{also}; {expected}')
-    if not config.is_file():
-        raise CheckpointError(f'{given}: the weights exist but their config {config} is '
-                              f'missing; {expected}')
+#: The dataset scale factor of a checkpoint (m per normalised unit).
+SCALE = Rule('Dataset scale factor of the checkpoint (m)', 'double', positive=True)
 
 
 class PlanInputError(ValueError):
@@ -96,92 +55,6 @@ def cloud_extent(points):
     """Return the largest distance (m) of ``points`` ``(M, 3)`` from their centroid."""
     centroid = points.mean(axis=0)
     return float(np.sqrt(((points - centroid) ** 2).sum(axis=1).max()))
-
-
-@dataclass
-class Plan:
-    """
-    One planning result, everything in metres in the input cloud's frame.
-
-    ``paths[k]`` is the k-th path in execution order, ``(T, 6)``: deposition points and unit
-    spray directions, rows in the order the gun travels them. ``confidences[k]`` is its
-    network confidence, ``trajectories[k]`` its ``retime.Trajectory``, ``query_indices[k]``
-    the network query it came from and ``was_reversed[k]`` whether the ordering reversed it.
-    ``timings`` holds each stage's wall time in milliseconds.
-    """
-
-    plan_id: str
-    paths: list
-    confidences: np.ndarray
-    trajectories: list
-    query_indices: np.ndarray
-    was_reversed: np.ndarray
-    timings: dict
-    transit_distance: float
-    cell_time: float
-    settings: PlannerSettings
-    num_input_points: int
-    num_finite_points: int
-    centre: np.ndarray
-    scale: float
-    extras: dict = field(default_factory=dict)
-
-    @property
-    def num_paths(self):
-        """Return the number of paths in the plan."""
-        return len(self.paths)
-
-    def path_lengths(self):
-        """Return each path's polyline length in metres, ``(K,)``."""
-        return np.array([float(np.linalg.norm(np.diff(path[:, :3], axis=0), axis=1).sum())
-                         for path in self.paths])
-
-    def durations(self):
-        """Return each retimed path's duration in seconds, ``(K,)``."""
-        return np.array([float(trajectory.duration) for trajectory in self.trajectories])
-
-    def to_dict(self, include_trajectories=True):
-        """Return the plan as plain JSON-serialisable lists and numbers."""
-        lengths, durations = self.path_lengths(), self.durations()
-        paths = []
-        for k, path in enumerate(self.paths):
-            entry = {
-                'order': k,
-                'query': int(self.query_indices[k]),
-                'confidence': float(self.confidences[k]),
-                'reversed': bool(self.was_reversed[k]),
-                'length_m': float(lengths[k]),
-                'duration_s': float(durations[k]),
-                'poses': path.tolist(),
-            }
-            if include_trajectories:
-                trajectory = self.trajectories[k]
-                entry['trajectory'] = {
-                    't': np.asarray(trajectory.t).tolist(),
-                    'positions': np.asarray(trajectory.positions).tolist(),
-                    'directions': np.asarray(trajectory.directions).tolist(),
-                    'velocities': np.asarray(trajectory.velocities).tolist(),
-                    'spraying': np.asarray(trajectory.spraying, dtype=bool).tolist(),
-                }
-            paths.append(entry)
-        settings = {name: getattr(self.settings, name) for name in PlannerSettings.field_names()}
-        settings['home'] = list(settings['home'])
-        return {
-            'plan_id': self.plan_id,
-            'units': 'metres, seconds; poses are (x, y, z, dx, dy, dz): deposition point and '
-                     'unit spray direction',
-            'num_paths': self.num_paths,
-            'transit_distance_m': float(self.transit_distance),
-            'cell_time_s': float(self.cell_time),
-            'timings_ms': {key: float(value) for key, value in self.timings.items()},
-            'num_input_points': int(self.num_input_points),
-            'num_finite_points': int(self.num_finite_points),
-            'centre': np.asarray(self.centre).tolist(),
-            'scale_m': float(self.scale),
-            'settings': settings,
-            'paths': paths,
-            **self.extras,
-        }
 
 
 class _Clock:
@@ -210,7 +83,7 @@ class Planner:
     def __init__(self, model, config, normalization_scale, *, device='cpu', categories=(),
                  metadata=None, settings=None, source=None):
         """Wrap an eval-mode ``FoldPath`` ``model`` with its ``config`` and scale (m)."""
-        _check_positive('normalization_scale', normalization_scale)
+        check('normalization_scale', normalization_scale, SCALE)
         self.model = model
         self.config = config
         self.normalization_scale = float(normalization_scale)
@@ -243,7 +116,7 @@ class Planner:
             raise ValueError(f"device must be 'cpu', 'cuda' or 'auto', got {device!r}")
         if device.startswith('cuda') and not torch.cuda.is_available():
             raise ValueError(f'device {device!r} requested but CUDA is not available')
-        _check_model_files(path)
+        check_model_files(path)
         loaded = load_checkpoint(path, device=device)
         return cls(loaded.model, loaded.config, loaded.normalization_scale, device=device,
                    categories=loaded.categories, metadata=loaded.metadata, settings=settings,
@@ -328,28 +201,28 @@ class Planner:
         return (f'part size {extent:.3g} m (largest distance from its centroid) is {ratio:.3g}x '
                 f"the model's training scale {self.normalization_scale:.3g} m{hint}")
 
-    def plan(self, points, settings=None, decode_ms=0.0, plan_id=None, cancelled=None):
+    def plan(self, points, settings=None, decode_ms=0.0, plan_id=None, cancelled=None,
+             prepared=False):
         """
         Plan spray paths for ``points`` ``(M, 3)`` metres; return a :class:`Plan`.
 
-        ``settings`` overrides this planner's settings for this call. ``decode_ms`` (time the
-        caller spent decoding the cloud) is added to the ``decode`` and ``total`` timings.
-        ``cancelled()`` returning True stops the retiming early (the node's shutdown):
-        :class:`PlanCancelled` is raised.
+        ``settings`` overrides this planner's settings for this call. ``prepared``: the points
+        come from :meth:`prepare_points` (same cloud limits), so they are not validated again.
+        ``decode_ms`` (time the caller spent decoding and preparing the cloud) is added to
+        the ``decode`` and ``total`` timings. ``cancelled()`` returning True stops the
+        retiming early (the node's shutdown): :class:`PlanCancelled` is raised.
         """
         import torch
 
-        from foldpath_ros.data.canonical import canonical_yaw, from_canonical, rotation_z
+        from foldpath_ros.execution import estimate_cell_time, order_and_retime
+        from foldpath_ros.execution import suppress_duplicates
         from foldpath_ros.model.pointnet2 import farthest_point_sample
-        from foldpath_ros.execution import estimate_cell_time
-        from foldpath_ros.execution import smooth_path
-        from foldpath_ros.execution import order_and_retime, suppress_duplicates
 
         settings = self.resolved(settings)
         workers = settings.workers()
         clock = _Clock()
         num_input = len(points) if hasattr(points, '__len__') else 0
-        cloud = self.prepare_points(points, settings)
+        cloud = points if prepared else self.prepare_points(points, settings)
         num_finite = len(cloud)
         size_warning = self.size_warning(cloud, settings)
         clock.lap('decode')
@@ -358,12 +231,8 @@ class Planner:
             generator = np.random.default_rng(len(cloud))
             keep = np.sort(generator.choice(len(cloud), settings.max_fps_input, replace=False))
             cloud = cloud[keep]
-        centre = cloud.mean(axis=0)  # (3,)
-        scale = self.normalization_scale
-        normalised = (cloud - centre) / scale  # (M, 3)
-        yaw = canonical_yaw(normalised) if self.canonical_pose else 0.0
-        rotation = rotation_z(yaw)
-        normalised = (normalised @ rotation.T).astype(np.float32)  # network frame
+        frame = NetworkFrame.of_cloud(cloud, self.normalization_scale, self.canonical_pose)
+        normalised = frame.to_network(cloud)  # (M, 3) network frame
         clock.lap('normalise')
 
         with torch.inference_mode():
@@ -378,21 +247,10 @@ class Planner:
             confidences = confidences[0].float().cpu().numpy()  # (N,)
         clock.lap('network')
 
-        finite = np.isfinite(poses).reshape(len(poses), -1).all(axis=1)  # (N,) head ran
-        keep = np.flatnonzero((confidences >= settings.confidence_threshold) & finite)
-        keep = keep[np.argsort(-confidences[keep], kind='stable')][:settings.max_paths]
-        candidates = []
-        for query in keep:
-            path = from_canonical(poses[query].astype(np.float64), rotation)  # (T, 6) normalised
-            positions = path[:, :3] * scale + centre  # (T, 3) metres
-            directions = path[:, 3:]
-            norms = np.linalg.norm(directions, axis=1, keepdims=True)
-            directions = directions / np.maximum(norms, 1e-12)  # (T, 3) unit
-            candidate = np.concatenate([positions, directions], axis=1)  # (T, 6)
-            candidates.append(smooth_path(candidate, settings.path_smoothing))
+        keep, candidates = candidate_paths(poses, confidences, frame, settings)
         clock.lap('smooth')
 
-        # Duplicates out, then order and retime in bounded time (foldpath_ros.plan_retime).
+        # Duplicates out, then order and retime in bounded time (execution.plan_retime).
         live, duplicates = suppress_duplicates(candidates, settings.duplicate_distance)
         alternates = {}
         for index, of, _ in duplicates:
@@ -432,8 +290,8 @@ class Planner:
             settings=settings,
             num_input_points=num_input,
             num_finite_points=num_finite,
-            centre=centre,
-            scale=scale,
+            centre=frame.centre,
+            scale=frame.scale,
             extras=dict({'unretimed_paths': [f"query {d['query']}: {d['reason']}"
                                              for d in dropped]} if dropped else {},
                         dropped_paths=sorted(dropped, key=lambda d: d['query']),
@@ -442,5 +300,5 @@ class Planner:
                         split_paths=[{'query': int(keep[index]), 'pieces': pieces}
                                      for index, pieces in result.split],
                         size_warning=size_warning,
-                        canonical_yaw_deg=math.degrees(yaw)),
+                        canonical_yaw_deg=math.degrees(frame.yaw)),
         )

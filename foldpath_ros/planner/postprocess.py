@@ -1,0 +1,77 @@
+"""
+The network's frame and the post-processing of its output: select, map back, smooth.
+
+:class:`NetworkFrame` is the map between the cloud's frame (metres) and the network's
+(DESIGN section 3): centre on the cloud's centroid, divide by the checkpoint's dataset scale,
+turn about the vertical axis into the canonical yaw when the checkpoint was trained in it.
+:func:`candidate_paths` turns the network's output into the planner's candidates: the
+queries kept (confidence >= threshold, path head ran, at most ``max_paths``, most confident
+first), each path mapped back to metres in the cloud's frame with unit spray directions and
+low-pass filtered along its arc length (``path_smoothing``).
+"""
+from dataclasses import dataclass
+
+from foldpath_ros.data.canonical import canonical_yaw, from_canonical, rotation_z
+from foldpath_ros.execution import smooth_path
+import numpy as np
+
+
+@dataclass(frozen=True)
+class NetworkFrame:
+    """The network's frame of one cloud: ``network = R_z(yaw) (cloud - centre) / scale``."""
+
+    # (3,) m, the cloud's centroid.
+    centre: np.ndarray
+    # m per normalised unit (the checkpoint's dataset scale factor).
+    scale: float
+    # rad, the canonical yaw (0 for a checkpoint trained without it).
+    yaw: float
+    # (3, 3) rotation about z by ``yaw``.
+    rotation: np.ndarray
+
+    @classmethod
+    def of_cloud(cls, cloud, scale, canonical):
+        """Return the frame of ``cloud`` ``(M, 3)`` m; ``canonical``: turn into its yaw."""
+        centre = cloud.mean(axis=0)  # (3,)
+        yaw = canonical_yaw((cloud - centre) / scale) if canonical else 0.0
+        return cls(centre, float(scale), yaw, rotation_z(yaw))
+
+    def to_network(self, cloud):
+        """Return ``cloud`` ``(M, 3)`` m in the network frame, float32 ``(M, 3)``."""
+        normalised = (cloud - self.centre) / self.scale  # (M, 3)
+        return (normalised @ self.rotation.T).astype(np.float32)
+
+    def to_cloud(self, path):
+        """Return a network path ``(T, 6)`` in metres in the cloud's frame, unit directions."""
+        path = from_canonical(np.asarray(path, dtype=np.float64), self.rotation)  # (T, 6)
+        positions = path[:, :3] * self.scale + self.centre  # (T, 3) metres
+        norms = np.linalg.norm(path[:, 3:], axis=1, keepdims=True)
+        directions = path[:, 3:] / np.maximum(norms, 1e-12)  # (T, 3) unit
+        return np.concatenate([positions, directions], axis=1)  # (T, 6)
+
+
+def select_queries(poses, confidences, threshold, max_paths):
+    """
+    Return the query indices kept, most confident first, ``(K,)``.
+
+    ``poses`` ``(N, T, 6)`` (non-finite where the path head did not run), ``confidences``
+    ``(N,)``: a query is kept when its path is finite and its confidence >= ``threshold``;
+    at most ``max_paths`` (ties keep the query order).
+    """
+    finite = np.isfinite(poses).reshape(len(poses), -1).all(axis=1)  # (N,) head ran
+    keep = np.flatnonzero((confidences >= threshold) & finite)
+    return keep[np.argsort(-confidences[keep], kind='stable')][:max_paths]
+
+
+def candidate_paths(poses, confidences, frame, settings):
+    """
+    Return ``(keep (K,), candidates)``: the kept queries and their paths ``(T, 6)`` in metres.
+
+    ``settings`` (a ``PlannerSettings``) gives ``confidence_threshold``, ``max_paths`` and
+    ``path_smoothing``; ``frame`` the :class:`NetworkFrame` the network saw.
+    """
+    keep = select_queries(poses, confidences, settings.confidence_threshold,
+                          settings.max_paths)
+    candidates = [smooth_path(frame.to_cloud(poses[query]), settings.path_smoothing)
+                  for query in keep]
+    return keep, candidates
