@@ -23,12 +23,10 @@ For each category of the data set, for the samples of a split (``test`` by defau
   over samples.
 """
 from dataclasses import dataclass, field
-import math
 from pathlib import Path
 
-from foldpath_ros.checks import check
+from foldpath_ros.checks import setting, validate
 from foldpath_ros.execution import retime_all, smooth_path
-from foldpath_ros.execution.path_filter import SIGMA
 from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
@@ -40,45 +38,36 @@ import numpy as np
 class ScoreOptions:
     """Settings of :func:`score_predictions`; defaults are the paper's and the issue's."""
 
-    # Position threshold, normalised units.
-    delta: float = ap_dtw.DELTA
-    # Orientation threshold, degrees.
-    theta_deg: float = ap_dtw.THETA_DEG
-    # Largest GT point gap fed to AP_DTW, metres.
-    gt_max_spacing: float = ap_dtw.GT_MAX_SPACING_M
-    # Predictions at or above this confidence enter PCD and coverage.
-    confidence_threshold: float = 0.5
-    # Simulate paint coverage (the slow part: seconds per sample).
-    coverage: bool = True
-    # Simulate coverage on at most this many samples per category (None: all).
-    coverage_samples: int = None
+    delta: float = setting(ap_dtw.DELTA, 'F-score position threshold (normalised units)',
+                           positive=True)
+    theta_deg: float = setting(ap_dtw.THETA_DEG, 'F-score orientation threshold (degrees, '
+                               'below 180)', None, 180.0, positive=True)
+    gt_max_spacing: float = setting(ap_dtw.GT_MAX_SPACING_M, 'Largest GT point gap fed to '
+                                    'AP_DTW (m)', positive=True)
+    confidence_threshold: float = setting(
+        0.5, 'Predictions at or above this confidence enter PCD and coverage', 0.0, 1.0)
+    coverage: bool = setting(True, 'Simulate paint coverage (the slow part: seconds per '
+                             'sample)')
+    coverage_samples: int = setting(None, 'Simulate coverage on at most this many samples per '
+                                    'category (None: all)', 0, kind='int')
     # The spray model for coverage.
     spray_model: paint.SprayModel = field(default_factory=paint.SprayModel)
-    # Worker processes for the DTW F-scores.
-    workers: int = 1
-    # At most this many samples per category (None: the whole split).
-    max_samples: int = None
-    # Keep per-sample films and paths for this many samples per category (figures).
-    keep_samples: int = 3
-    # Low-pass (m) applied to the predicted paths before they are retimed for coverage, as
-    # the planner does (foldpath_ros.execution.path_filter, PlannerSettings.path_smoothing); the
-    # expert's reference film uses its paths as they are. 0: the raw predictions.
-    path_smoothing: float = 0.015
+    workers: int = setting(1, 'Worker processes for the DTW F-scores', 1)
+    max_samples: int = setting(None, 'At most this many samples per category (None: the whole '
+                               'split)', 0, kind='int')
+    keep_samples: int = setting(3, 'Keep per-sample films and paths for this many samples per '
+                                'category (figures)', 0)
+    # As the planner does (PlannerSettings.path_smoothing); the expert's reference film uses
+    # its paths as they are.
+    path_smoothing: float = setting(0.015, 'Low-pass applied to the predicted paths before '
+                                    'they are retimed for coverage (m; 0: raw predictions)',
+                                    0.0)
 
     def __post_init__(self):
-        """Validate the numbers, naming the field."""
-        for name in ('delta', 'theta_deg', 'gt_max_spacing'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f'{name} must be a positive number, got {value!r}')
-        if not 0 < self.theta_deg < 180:
-            raise ValueError(f'theta_deg must be in (0, 180), got {self.theta_deg}')
-        check('path_smoothing', self.path_smoothing, SIGMA)
-        for name in ('workers', 'max_samples', 'coverage_samples', 'keep_samples'):
-            value = getattr(self, name)
-            if value is not None and (not isinstance(value, int) or value < 0 or
-                                      (name == 'workers' and value < 1)):
-                raise ValueError(f'{name} must be a non-negative integer, got {value!r}')
+        """Validate every field, naming it."""
+        validate(self)
+        if self.theta_deg >= 180.0:
+            raise ValueError(f'theta_deg must be below 180, got {self.theta_deg!r}')
 
 
 @dataclass
