@@ -97,6 +97,21 @@ def test_prepare_points_validation(planner, points):
         planner.plan(np.ones((1000, 3)))
 
 
+def test_prepared_cloud_is_not_prepared_again(planner, points, monkeypatch):
+    """A cloud prepared once (the node, on arrival) plans like the raw one, unvalidated."""
+    dirty = points.copy()
+    dirty[::3] = np.nan
+    raw = planner.plan(dirty)
+    prepared = planner.prepare_points(dirty)
+    calls = []
+    monkeypatch.setattr(planner, 'prepare_points', lambda *args: calls.append(args))
+    once = planner.plan(prepared, prepared=True)
+    assert not calls
+    assert once.query_indices.tolist() == raw.query_indices.tolist()
+    for path, other in zip(once.paths, raw.paths):
+        np.testing.assert_array_equal(path, other)
+
+
 def test_plan_structure(plan, checkpoint):
     """Counts agree, confidences in [0, 1], poses finite with unit directions, timings."""
     assert isinstance(plan, Plan)
