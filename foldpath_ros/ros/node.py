@@ -93,7 +93,6 @@ class PlannerNode(Node):
         self._replan_requests = []
         self._stopping = False
         self._latest = None  # (points, header, decode_ms) of the newest valid cloud
-        self._last_good = None  # the newest cloud that planned without an input error
         self._live_slots = 0
         self._slot_publishers = []  # per slot: (Path, trajectory, spray signal) publishers
         self._stats = {'received': 0, 'dropped': 0, 'lost': 0, 'rejected': 0, 'planned': 0,
@@ -325,7 +324,7 @@ class PlannerNode(Node):
                 return False
         try:
             points = decode_cloud(msg, max_points=self.get_parameter('max_cloud_points').value)
-            points = self.planner.prepare_points(points, self._settings())  # the only time
+            points = self.planner.prepare_points(points, self._settings())  # once per cloud
         except CloudError as error:
             self._reject('malformed cloud', str(error))
             return False
@@ -344,16 +343,12 @@ class PlannerNode(Node):
             return _Result(False, f'invalid parameters: {error}')
         plan_id = uuid.uuid4().hex[:12]
         try:
+            # Prepared once, in _ingest: a refused cloud never reaches this point, so it never
+            # displaces the latest valid one (replan goes on with that).
             plan = self.planner.plan(points, settings, decode_ms=decode_ms, plan_id=plan_id,
                                      cancelled=self._shutting_down, prepared=True)
-        except PlanInputError as error:
-            # A refused cloud never displaces the last good one: replan goes on with it.
-            self._reject('unusable points', str(error))
-            self._latest = self._last_good
-            return _Result(False, str(error))
         except PlanCancelled:
             return _Result(False, 'planner is shutting down')
-        self._last_good = self._latest
         override = self.get_parameter('frame_id').value
         out_header = messages.copy_header(header, override or None)
         start = time.perf_counter()
