@@ -1,9 +1,15 @@
 """The node's parameter table comes from the settings' own fields (no rclpy node needed)."""
+from pathlib import Path
+import re
+
 from foldpath_ros.checks import rules
 from foldpath_ros.execution import RetimeLimits
 from foldpath_ros.planner import PLANNER_CONTROL_PERIOD, PlannerSettings
 from foldpath_ros.ros.parameters import NodeOptions, PARAMETERS, SETTINGS_PARAMETERS, SPECS
 import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+_SUPERSCRIPTS = str.maketrans('⁰¹²³⁴⁵⁶⁷⁸⁹', '0123456789')
 
 
 @pytest.mark.parametrize('field,value,message', [
@@ -31,3 +37,41 @@ def test_parameters_are_the_settings_fields():
     values = {name: SPECS[name].default for name in SETTINGS_PARAMETERS
               if SPECS[name].default is not None}
     assert PlannerSettings().replace(**values) == PlannerSettings()
+
+
+def _number(text):
+    """Return the number a table cell writes (``1 000 000``, ``10⁴``, ``0.001 m/s``), or None."""
+    text = text.strip().replace('\u2009', '').replace(' ', '')
+    text = re.sub(r'10([⁰¹²³⁴⁵⁶⁷⁸⁹]+)', lambda m: '1e' + m.group(1).translate(_SUPERSCRIPTS),
+                  text)
+    match = re.match(r'^[-+]?\d+(\.\d+)?(e\d+)?', text)
+    return float(match.group(0)) if match else None
+
+
+def _documented_parameters():
+    text = (REPO / 'msg_docs' / 'planner_node.md').read_text()
+    section = text[text.index('## Parameters'):]
+    section = section[:section.index('\n## ', 4)]
+    rows = []
+    for line in section.splitlines():
+        match = re.match(r'\| `([^`]+)` \| (\w+) \|([^|]*)\|([^|]*)\| (yes|no) \|', line)
+        if match:
+            rows.append(match.groups())
+    return rows
+
+
+def test_documented_parameter_table_matches_the_declarations():
+    """msg_docs/planner_node.md lists every parameter in --help order with its type and bounds."""
+    rows = _documented_parameters()
+    assert [row[0] for row in rows] == [spec.name for spec in PARAMETERS]
+    for name, kind, default, bounds, read_only in rows:
+        spec = SPECS[name]
+        assert kind == spec.rule.kind, name
+        assert (read_only == 'yes') == spec.read_only, name
+        if isinstance(spec.default, (int, float)) and not isinstance(spec.default, bool):
+            if _number(default) is not None:
+                assert _number(default) == pytest.approx(spec.default), name
+        if '…' in bounds and spec.rule.low is not None and spec.rule.high is not None:
+            low, high = bounds.split('…')
+            assert _number(low) == pytest.approx(spec.rule.low), name
+            assert _number(high) == pytest.approx(spec.rule.high), name
