@@ -44,8 +44,8 @@ def small_dict():
 
 
 @pytest.mark.parametrize('edit,message', [
-    (lambda d: d.update(width=-3), 'model.width must be a positive integer'),
-    (lambda d: d.update(num_queries=2.5), 'model.num_queries must be a positive integer'),
+    (lambda d: d.update(width=-3), 'model.width must be an integer >= 1'),
+    (lambda d: d.update(num_queries=2.5), 'model.num_queries must be an integer >= 1'),
     (lambda d: d.update(width=130), 'divisible by decoder.num_heads'),
     (lambda d: d.update(num_points=100), r'num_centroids \(512\) exceeds model.num_points'),
     (lambda d: d['encoder']['set_abstraction'][1].update(radius=0.0), 'radius must be a pos'),

@@ -9,8 +9,9 @@ JSON files. All lengths (radii) are in the network's normalised space (metres di
 dataset scale factor, so a part spans roughly [-1, 1]).
 """
 from dataclasses import asdict, dataclass, field, fields
-import math
 from pathlib import Path
+
+from foldpath_ros.checks import check, Rule
 
 ACTIVATIONS = ('relu', 'siren', 'finer')
 CONDITIONINGS = ('modulation', 'concat')
@@ -18,28 +19,20 @@ HEAD_KINDS = ('implicit', 'pathwise')
 NORMS = ('layer', 'none')
 
 
-def _positive_int(owner, name, value):
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-        raise ValueError(f'{owner}.{name} must be a positive integer, got {value!r}')
+# What a size, a scale and a named option accept (foldpath_ros.checks: the one number check).
+COUNT = Rule('a count', 'int', low=1)
+POSITIVE = Rule('a positive number', 'double', positive=True)
 
 
-def _positive_float(owner, name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-            math.isfinite(value) and value > 0):
-        raise ValueError(f'{owner}.{name} must be a positive finite number, got {value!r}')
+def _choice(name, value, choices):
+    check(name, value, Rule('a named option', 'string', choices=choices))
 
 
-def _choice(owner, name, value, choices):
-    if value not in choices:
-        raise ValueError(f'{owner}.{name} must be one of {choices}, got {value!r}')
-
-
-def _channels(owner, name, value):
+def _channels(name, value):
     if not isinstance(value, tuple) or not value:
-        raise ValueError(f'{owner}.{name} must be a non-empty list of channel counts, '
-                         f'got {value!r}')
+        raise ValueError(f'{name} must be a non-empty list of channel counts, got {value!r}')
     for width in value:
-        _positive_int(owner, name, width)
+        check(name, width, COUNT)
 
 
 @dataclass(frozen=True)
@@ -59,10 +52,10 @@ class SetAbstractionConfig:
     def __post_init__(self):
         """Validate every field."""
         object.__setattr__(self, 'channels', tuple(self.channels))
-        _positive_int('set_abstraction', 'num_centroids', self.num_centroids)
-        _positive_float('set_abstraction', 'radius', self.radius)
-        _positive_int('set_abstraction', 'num_neighbours', self.num_neighbours)
-        _channels('set_abstraction', 'channels', self.channels)
+        check('set_abstraction.num_centroids', self.num_centroids, COUNT)
+        check('set_abstraction.radius', self.radius, POSITIVE)
+        check('set_abstraction.num_neighbours', self.num_neighbours, COUNT)
+        _channels('set_abstraction.channels', self.channels)
 
 
 @dataclass(frozen=True)
@@ -101,8 +94,8 @@ class EncoderConfig:
             raise ValueError(f'encoder.propagation has {len(self.propagation)} layers; at most '
                              f'{len(levels) - 1} fit {len(levels)} set-abstraction levels')
         for channels in self.propagation:
-            _channels('encoder', 'propagation', channels)
-        _choice('encoder', 'norm', self.norm, NORMS)
+            _channels('encoder.propagation', channels)
+        _choice('encoder.norm', self.norm, NORMS)
 
     @property
     def num_tokens(self):
@@ -126,9 +119,8 @@ class DecoderConfig:
 
     def __post_init__(self):
         """Validate every field."""
-        _positive_int('decoder', 'num_layers', self.num_layers)
-        _positive_int('decoder', 'num_heads', self.num_heads)
-        _positive_int('decoder', 'ffn_dim', self.ffn_dim)
+        for name in ('num_layers', 'num_heads', 'ffn_dim'):
+            check(f'decoder.{name}', getattr(self, name), COUNT)
         if not (isinstance(self.dropout, (int, float)) and 0.0 <= self.dropout < 1.0):
             raise ValueError(f'decoder.dropout must lie in [0, 1), got {self.dropout!r}')
 
@@ -163,16 +155,14 @@ class PathHeadConfig:
 
     def __post_init__(self):
         """Validate every field."""
-        _choice('head', 'kind', self.kind, HEAD_KINDS)
-        _positive_int('head', 'hidden_dim', self.hidden_dim)
-        _positive_int('head', 'num_layers', self.num_layers)
-        _choice('head', 'activation', self.activation, ACTIVATIONS)
-        _choice('head', 'conditioning', self.conditioning, CONDITIONINGS)
-        _positive_float('head', 'omega0', self.omega0)
+        _choice('head.kind', self.kind, HEAD_KINDS)
+        _choice('head.activation', self.activation, ACTIVATIONS)
+        _choice('head.conditioning', self.conditioning, CONDITIONINGS)
+        for name in ('hidden_dim', 'num_layers', 'concat_code_dim', 'pathwise_waypoints'):
+            check(f'head.{name}', getattr(self, name), COUNT)
+        check('head.omega0', self.omega0, POSITIVE)
         if self.first_bias_scale is not None:
-            _positive_float('head', 'first_bias_scale', self.first_bias_scale)
-        _positive_int('head', 'concat_code_dim', self.concat_code_dim)
-        _positive_int('head', 'pathwise_waypoints', self.pathwise_waypoints)
+            check('head.first_bias_scale', self.first_bias_scale, POSITIVE)
         if self.pathwise_waypoints < 2:
             raise ValueError('head.pathwise_waypoints must be at least 2, '
                              f'got {self.pathwise_waypoints}')
@@ -200,7 +190,7 @@ class FoldPathConfig:
         """Validate every field and cross-component constraint."""
         for name in ('num_points', 'num_queries', 'width', 'train_waypoints',
                      'test_waypoints'):
-            _positive_int('model', name, getattr(self, name))
+            check(f'model.{name}', getattr(self, name), COUNT)
         if self.encoder is None:
             raise ValueError('model.encoder is required')
         if not isinstance(self.encoder, EncoderConfig):

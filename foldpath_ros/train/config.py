@@ -6,12 +6,18 @@ keep it, except the fields in :data:`RESUME_FREE`, which change how a run is wat
 not its results.
 """
 from dataclasses import asdict, dataclass, field, fields
-import math
+
+from foldpath_ros.checks import check, Rule
+from foldpath_ros.model.config import COUNT, POSITIVE
 
 from .augment import AugmentConfig
 from .criterion import CONFIDENCE_TARGETS, LossWeights, SetCriterion
 from .waypoints import S_SAMPLINGS
 
+# What the numeric fields accept (foldpath_ros.checks: the one number check).
+_OPTIONAL_COUNT = Rule('a count or null', 'int', low=1, optional=True)
+_INDEX = Rule('a count from 0', 'int', low=0)
+_NON_NEGATIVE = Rule('a number >= 0', 'double', low=0.0)
 # train-config fields that may change on resume without changing the results
 RESUME_FREE = ('workers', 'log_every', 'checkpoint_every', 'checkpoint_minutes')
 
@@ -98,31 +104,19 @@ class TrainConfig:
         object.__setattr__(self, 'categories', tuple(self.categories))
         for name in ('batch_size', 'epochs', 'log_every', 'checkpoint_every', 'heldout_size',
                      't_min', 't_max', 'stream_epoch_size'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise ValueError(f'train.{name} must be a positive integer, got {value!r}')
+            check(f'train.{name}', getattr(self, name), COUNT)
         for name in ('max_steps', 'eval_every', 'match_waypoints'):
-            value = getattr(self, name)
-            if value is not None and (not isinstance(value, int) or value <= 0):
-                raise ValueError(f'train.{name} must be a positive integer or null, '
-                                 f'got {value!r}')
+            check(f'train.{name}', getattr(self, name), _OPTIONAL_COUNT)
         for name in ('patience', 'workers', 'seed', 'stream_seed_start', 'heldout_seed_start'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f'train.{name} must be an integer >= 0, got {value!r}')
+            check(f'train.{name}', getattr(self, name), _INDEX)
         if not (0.0 < self.lr < 1.0 and 0.0 <= self.lr_min <= self.lr):
             raise ValueError(f'train.lr must be in (0, 1) and 0 <= lr_min <= lr, got '
                              f'lr={self.lr}, lr_min={self.lr_min}')
         for name in ('weight_decay', 'grad_clip', 'checkpoint_minutes'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f'train.{name} must be a finite number >= 0, got {value!r}')
-        if self.s_sampling not in S_SAMPLINGS:
-            raise ValueError(f'train.s_sampling must be one of {S_SAMPLINGS}, got '
-                             f'{self.s_sampling!r}')
-        if self.waypoint_spacing_m is not None and not self.waypoint_spacing_m > 0:
-            raise ValueError(f'train.waypoint_spacing_m must be > 0 or null, got '
-                             f'{self.waypoint_spacing_m!r}')
+            check(f'train.{name}', getattr(self, name), _NON_NEGATIVE)
+        check('train.s_sampling', self.s_sampling, Rule('', 'string', choices=S_SAMPLINGS))
+        if self.waypoint_spacing_m is not None:
+            check('train.waypoint_spacing_m', self.waypoint_spacing_m, POSITIVE)
         if not 2 <= self.t_min <= self.t_max:
             raise ValueError(f'train.t_min/t_max must satisfy 2 <= t_min <= t_max, got '
                              f'{self.t_min}, {self.t_max}')
