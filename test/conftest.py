@@ -20,3 +20,15 @@ if torch is not None:
 
 # Session fixture `tiny_checkpoint`: a random-weight checkpoint in the real format.
 from checkpoints import tiny_checkpoint  # noqa: E402, F401, I100
+import pytest  # noqa: E402, I100
+
+
+@pytest.fixture(scope='module')
+def part_points():
+    """Return a procedural cuboid's surface sample (3000, 3) in metres (the ROS tests' part)."""
+    from foldpath_ros.data.parts import make_part
+    from foldpath_ros.data.surface import sample_surface
+    import numpy as np
+
+    part = make_part('cuboids', 3)
+    return sample_surface(part.mesh.vertices, part.mesh.faces, 3000, np.random.default_rng(0))

@@ -19,6 +19,22 @@ import uuid
 
 REPO = Path(__file__).resolve().parents[1]
 MAX_SLOTS = 16
+_stamps = [1000]
+
+
+def next_stamp():
+    """Return a fresh ``builtin_interfaces/Time`` (seconds count up; non-zero nanoseconds)."""
+    from builtin_interfaces.msg import Time
+
+    _stamps[0] += 1
+    return Time(sec=_stamps[0], nanosec=123_456_789)
+
+
+def doc_section(name, heading):
+    """Return the text of ``msg_docs/<name>`` from ``## <heading>`` to the next ``## ``."""
+    text = (REPO / 'msg_docs' / name).read_text()
+    section = text[text.index(f'## {heading}'):]
+    return section[:section.index('\n## ', 4)]
 
 
 class PlannerProcess:

@@ -94,7 +94,7 @@ def test_bad_json_is_refused(saved, content, message):
     (lambda d: d.update(normalization_scale=-1.0), 'normalization_scale must be a positive'),
     (lambda d: d.update(categories='cuboids'), 'categories must be a list'),
     (lambda d: d.update(format_version=99), 'unsupported format_version 99'),
-    (lambda d: d['model'].update(width=0), 'bad architecture: model.width must be a positive'),
+    (lambda d: d['model'].update(width=0), 'bad architecture: model.width must be an integer'),
     (lambda d: d['model']['head'].update(activation='tanh'), 'head.activation must be one of'),
     (lambda d: d['model'].update(colour='red'), r"unknown field\(s\) \['colour'\]"),
 ])

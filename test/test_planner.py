@@ -86,7 +86,8 @@ def test_prepare_points_validation(planner, points):
     dirty = points.copy()
     dirty[::2] = np.nan
     kept = planner.prepare_points(dirty)
-    np.testing.assert_array_equal(kept, points[1::2])
+    np.testing.assert_array_equal(kept.points, points[1::2])
+    assert kept.num_input == len(dirty)
     dirty[:2900] = np.inf
     needs = '50 finite points of 3000; the model needs at least 256'
     with pytest.raises(PlanInputError, match=needs):
@@ -105,11 +106,21 @@ def test_prepared_cloud_is_not_prepared_again(planner, points, monkeypatch):
     prepared = planner.prepare_points(dirty)
     calls = []
     monkeypatch.setattr(planner, 'prepare_points', lambda *args: calls.append(args))
-    once = planner.plan(prepared, prepared=True)
+    once = planner.plan(prepared)
     assert not calls
+    assert once.num_input_points == raw.num_input_points == len(dirty)
     assert once.query_indices.tolist() == raw.query_indices.tolist()
     for path, other in zip(once.paths, raw.paths):
         np.testing.assert_array_equal(path, other)
+
+
+def test_plan_json_settings_rebuild_the_settings(plan):
+    """The plan JSON holds every core setting (retiming limits inline) and nothing ROS-only."""
+    settings = json.loads(json.dumps(plan.to_dict()['settings']))
+    assert {'confidence_threshold', 'spray_speed', 'control_period', 'max_deviation',
+            'path_smoothing', 'retime_workers'} <= set(settings)
+    assert not {'nozzle_axis', 'tcp_standoff'} & set(settings)  # the node's, not the plan's
+    assert PlannerSettings().replace(**settings) == plan.settings
 
 
 def test_plan_structure(plan, checkpoint):
@@ -331,12 +342,12 @@ def test_clouds_far_outside_metres_refused_or_warned(planner, points):
         shifted = points + 1e8
         with pytest.raises(PlanInputError, match='coordinate of 1e\\+08 m'):
             planner.prepare_points(shifted)
-    assert planner.size_warning(planner.prepare_points(points)) is None
-    millimetres = planner.prepare_points(points * 1000.0)
+    assert planner.size_warning(planner.prepare_points(points).points) is None
+    millimetres = planner.prepare_points(points * 1000.0).points
     warning = planner.size_warning(millimetres)
     extent = float(np.linalg.norm(millimetres - millimetres.mean(axis=0), axis=1).max())
     assert warning and 'millimetres' in warning and f'{extent:.3g} m' in warning
-    tiny = planner.size_warning(planner.prepare_points(points * 0.01))
+    tiny = planner.size_warning(planner.prepare_points(points * 0.01).points)
     assert tiny and 'larger unit' in tiny
 
 

@@ -9,35 +9,17 @@ in-process Planner on the same cloud), not the quality of the paths.
 """
 import time
 
-from builtin_interfaces.msg import Time
 from checkpoints import write_tiny_checkpoint
-from foldpath_ros.data.parts import make_part
-from foldpath_ros.data.surface import sample_surface
 from foldpath_ros.planner import Planner, PlannerSettings
 from foldpath_ros.ros.cloud import decode_cloud, encode_cloud
 from foldpath_ros.ros.messages import spray_message, spray_windows
 from hypothesis import given, HealthCheck, seed, settings, strategies as st
 import numpy as np
 import pytest
-from ros_harness import PlannerClient, PlannerProcess
+from ros_harness import next_stamp, PlannerClient, PlannerProcess
 from sensor_msgs.msg import PointField
 
 pytestmark = pytest.mark.slow
-
-_stamp_counter = [1000]
-
-
-def _stamp():
-    _stamp_counter[0] += 1
-    return Time(sec=_stamp_counter[0], nanosec=123_456_789)
-
-
-@pytest.fixture(scope='module')
-def part_points():
-    """Return a procedural cuboid's surface sample (3000, 3) in metres."""
-    part = make_part('cuboids', 3)
-    return sample_surface(part.mesh.vertices, part.mesh.faces, 3000,
-                          np.random.default_rng(0))
 
 
 @pytest.fixture(scope='module')
@@ -71,7 +53,7 @@ def nodes(checkpoint):
 
 
 def _cloud(points, frame='part_frame', stamp=None):
-    return encode_cloud(points, frame_id=frame, stamp=stamp or _stamp())
+    return encode_cloud(points, frame_id=frame, stamp=stamp or next_stamp())
 
 
 def _positions(path_msg):
@@ -82,7 +64,7 @@ def _positions(path_msg):
 def test_every_output_of_a_plan(nodes, part_points, checkpoint):
     """Types, equal counts, frames and stamps copied, poses finite and equal to the core's."""
     client = nodes['auto']
-    stamp = _stamp()
+    stamp = next_stamp()
     cloud = _cloud(part_points, stamp=stamp)
     client.publish(cloud)
     plan = client.plan_for(stamp)
@@ -125,7 +107,7 @@ def test_fewer_paths_clear_stale_slots_and_threshold_at_run_time(nodes, part_poi
     """Raising confidence_threshold at run time gives fewer paths; their slots are emptied."""
     client = nodes['auto']
     assert all(r.successful for r in client.set_parameters(confidence_threshold=0.0))
-    stamp = _stamp()
+    stamp = next_stamp()
     client.publish(_cloud(part_points, stamp=stamp))
     first = client.plan_for(stamp)
     values = sorted(first['confidences'])
@@ -134,7 +116,7 @@ def test_fewer_paths_clear_stale_slots_and_threshold_at_run_time(nodes, part_poi
     assert all(r.successful for r in client.set_parameters(confidence_threshold=threshold))
     assert client.get_parameters('confidence_threshold') == {
         'confidence_threshold': pytest.approx(threshold)}
-    stamp = _stamp()
+    stamp = next_stamp()
     client.publish(_cloud(part_points, stamp=stamp))
     second = client.plan_for(stamp)
     assert len(second['paths']) == 1
@@ -167,7 +149,7 @@ def test_replan_while_clouds_stream(nodes, part_points):
     stamps = []
     for round_ in range(3):
         for _ in range(4):
-            stamps.append(_stamp())
+            stamps.append(next_stamp())
             client.publish(_cloud(part_points, stamp=stamps[-1]))
             time.sleep(0.01)
         results.append(client.replan(timeout=60.0))
@@ -184,7 +166,7 @@ def test_frame_override(nodes, part_points):
     client = nodes['auto']
     assert all(r.successful for r in client.set_parameters(frame_id='robot_base'))
     try:
-        stamp = _stamp()
+        stamp = next_stamp()
         client.publish(_cloud(part_points, frame='scanner', stamp=stamp))
         plan = client.plan_for(stamp)
         assert {p.header.frame_id for p in plan['paths']} == {'robot_base'}
@@ -198,7 +180,7 @@ def test_replan_before_any_cloud_and_manual_mode(nodes, part_points):
     client = nodes['manual']
     response = client.replan()
     assert not response.success and 'no valid cloud' in response.message
-    stamp = _stamp()
+    stamp = next_stamp()
     client.publish(_cloud(part_points, stamp=stamp))
     client.diagnostics(lambda v: int(v['clouds received']) >= 1)
     time.sleep(0.5)
@@ -239,14 +221,14 @@ def _bad_clouds(part_points):
 def test_bad_input_rejected_and_node_keeps_serving(nodes, part_points, case):
     """Each bad cloud is rejected with its reason; the previous plan stays; replan works."""
     client = nodes['manual']
-    stamp = _stamp()
+    stamp = next_stamp()
     client.publish(_cloud(part_points, stamp=stamp))
     assert client.replan().success
     client.plan_for(stamp)
     before = client.diagnostics()
     rejected = int(before['clouds rejected'])
     msg, reason = _bad_clouds(part_points)[case]
-    msg.header.stamp = _stamp()
+    msg.header.stamp = next_stamp()
     client.publish(msg)
     values = client.diagnostics(lambda v: int(v['clouds rejected']) > rejected)
     assert reason in values['last rejection'], values['last rejection']
@@ -265,7 +247,7 @@ def test_ten_million_point_cloud(nodes, part_points):
     count = 10_000_000
     big = np.empty((count, 3), np.float32)  # (M, 3)
     big[:] = part_points[np.arange(count) % 2999]  # 2999 is coprime with the stride 10
-    stamp = _stamp()
+    stamp = next_stamp()
     received = int(client.diagnostics()['clouds received'])
     started = time.monotonic()
     client.publish(_cloud(big, stamp=stamp))
@@ -287,7 +269,7 @@ def _fuzz_clouds(draw):
 def test_fuzz_live_node(nodes, part_points):
     """A few hundred random/mutated clouds at the live node; it still answers replan."""
     client = nodes['manual']
-    stamp = _stamp()
+    stamp = next_stamp()
     client.publish(_cloud(part_points, stamp=stamp))
     assert client.replan().success
     before = int(client.diagnostics()['clouds received'])

@@ -1,5 +1,4 @@
 """The node's parameter table comes from the settings' own fields (no rclpy node needed)."""
-from pathlib import Path
 import re
 
 from foldpath_ros.checks import rules
@@ -7,8 +6,8 @@ from foldpath_ros.execution import RetimeLimits
 from foldpath_ros.planner import PLANNER_CONTROL_PERIOD, PlannerSettings
 from foldpath_ros.ros.parameters import NodeOptions, PARAMETERS, SETTINGS_PARAMETERS, SPECS
 import pytest
+from ros_harness import doc_section
 
-REPO = Path(__file__).resolve().parents[1]
 _SUPERSCRIPTS = str.maketrans('⁰¹²³⁴⁵⁶⁷⁸⁹', '0123456789')
 
 
@@ -49,9 +48,7 @@ def _number(text):
 
 
 def _documented_parameters():
-    text = (REPO / 'msg_docs' / 'planner_node.md').read_text()
-    section = text[text.index('## Parameters'):]
-    section = section[:section.index('\n## ', 4)]
+    section = doc_section('planner_node.md', 'Parameters')
     rows = []
     for line in section.splitlines():
         match = re.match(r'\| `([^`]+)` \| (\w+) \|([^|]*)\|([^|]*)\| (yes|no) \|', line)

@@ -14,32 +14,16 @@ import subprocess
 import sys
 import time
 
-from builtin_interfaces.msg import Time
 from checkpoints import write_tiny_checkpoint
-from foldpath_ros.data.parts import make_part
-from foldpath_ros.data.surface import sample_surface
 from foldpath_ros.ros.cloud import encode_cloud
 from foldpath_ros.ros.diagnostics import KEYS, STAGES
 from foldpath_ros.ros.messages import plan_id_of
 import numpy as np
 import pytest
-from ros_harness import PlannerClient, PlannerProcess, ReplanCaller, REPO
+from ros_harness import (doc_section, next_stamp, PlannerClient, PlannerProcess, ReplanCaller,
+                         REPO)
 
 pytestmark = pytest.mark.slow
-
-_counter = [5000]
-
-
-def _stamp():
-    _counter[0] += 1
-    return Time(sec=_counter[0], nanosec=7)
-
-
-@pytest.fixture(scope='module')
-def part_points():
-    """Return a procedural cuboid's surface sample (3000, 3) in metres."""
-    part = make_part('cuboids', 3)
-    return sample_surface(part.mesh.vertices, part.mesh.faces, 3000, np.random.default_rng(0))
 
 
 @pytest.fixture(scope='module')
@@ -68,7 +52,7 @@ def manual(checkpoint):
 
 
 def _cloud(points, stamp=None, dtype=np.float32):
-    return encode_cloud(points, frame_id='part_frame', stamp=stamp or _stamp(), dtype=dtype)
+    return encode_cloud(points, frame_id='part_frame', stamp=stamp or next_stamp(), dtype=dtype)
 
 
 def _deliver(client, msg):
@@ -79,7 +63,7 @@ def _deliver(client, msg):
 
 
 def _good_plan(client, points):
-    stamp = _stamp()
+    stamp = next_stamp()
     _deliver(client, _cloud(points, stamp))
     response = client.replan()
     assert response.success, response.message
@@ -126,7 +110,7 @@ def test_refused_clouds_never_displace_the_last_good_one(manual, part_points):
 
 def test_millimetre_part_plans_with_a_units_warning(manual, part_points):
     """A part in millimetres: the plan says its measured size and suggests millimetres."""
-    stamp = _stamp()
+    stamp = next_stamp()
     _deliver(manual, _cloud(part_points * 1000.0, stamp))
     started = time.monotonic()
     response = manual.replan(timeout=60.0)
@@ -169,7 +153,7 @@ def test_cut_and_duplicate_paths_are_reported_everywhere(manual, part_points):
 
 def test_plan_id_on_every_output_that_can_carry_it(manual, part_points):
     """The replan answer, confidences' layout, markers' text and diagnostics share the id."""
-    stamp = _stamp()
+    stamp = next_stamp()
     _deliver(manual, _cloud(part_points, stamp))
     response = manual.replan()
     plan_id = re.match(r'plan ([0-9a-f]{12}): ', response.message).group(1)
@@ -201,9 +185,7 @@ def test_integer_literals_and_exact_ranges(manual):
 
 
 def _documented_keys():
-    text = (REPO / 'msg_docs' / 'planner_node.md').read_text()
-    section = text[text.index('## Diagnostics'):]
-    section = section[:section.index('\n## ', 4)]
+    section = doc_section('planner_node.md', 'Diagnostics')
     keys = []
     for line in section.splitlines():
         match = re.match(r'\| `([^`]+)` \|', line)

@@ -96,6 +96,17 @@ class Outcome:
     relaxed: str = ''
 
 
+def relaxation(limits, sigma):
+    """
+    Return ``(looser, note)``: the limits of the relaxed retry after smoothing by ``sigma`` (m).
+
+    The deviation bound is :data:`RELAX_DEVIATION` times looser; ``note`` says so in words.
+    """
+    looser = replace(limits, max_deviation=RELAX_DEVIATION * limits.max_deviation)
+    return looser, (f'smoothed {1e3 * sigma:.0f} mm and max_deviation '
+                    f'{1e3 * looser.max_deviation:.0f} mm')
+
+
 def _relaxations(path, limits, relax_sigma, fallback_deviation=0.0):
     """
     Yield ``(path, limits, note)``: the path as given, then at most one relaxed version.
@@ -105,10 +116,8 @@ def _relaxations(path, limits, relax_sigma, fallback_deviation=0.0):
     """
     yield path, limits, ''
     if relax_sigma > 0:
-        looser = replace(limits, max_deviation=RELAX_DEVIATION * limits.max_deviation)
-        yield (smooth_path(path, relax_sigma), looser,
-               f'smoothed {1e3 * relax_sigma:.0f} mm and max_deviation '
-               f'{1e3 * looser.max_deviation:.0f} mm')
+        looser, note = relaxation(limits, relax_sigma)
+        yield smooth_path(path, relax_sigma), looser, note
     elif fallback_deviation > limits.max_deviation:
         looser = replace(limits, max_deviation=fallback_deviation)
         yield path, looser, f'max_deviation {1e3 * looser.max_deviation:.0f} mm'
@@ -248,4 +257,5 @@ def shutdown(terminate=False):
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-__all__ = ['Outcome', 'auto_workers', 'retime_all', 'retime_many', 'warm_up', 'shutdown']
+__all__ = ['Outcome', 'auto_workers', 'relaxation', 'retime_all', 'retime_many', 'warm_up',
+           'shutdown']

@@ -34,6 +34,9 @@ from foldpath_ros.data.sampling import arc_length, resample_path, unit_direction
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+# The planner's default sigma (m): expert cuboid paths filtered so keep 99 % of their paint
+# coverage (94 % at 2 cm). The planner and the coverage scoring both start from it.
+DEFAULT_SIGMA = 0.015
 # Grid spacing of the filter, as a fraction of sigma.
 GRID_FRACTION = 0.25
 # At most this many grid samples per path (longer paths get a coarser grid).

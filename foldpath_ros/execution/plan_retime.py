@@ -11,13 +11,13 @@ without a trajectory (the rest keep their order, so nothing is retimed twice). E
 candidate left out comes back with its query and the reason, for the log, the diagnostics
 and the ``replan`` answer.
 """
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import time
 
 from foldpath_ros.data.sampling import resample_path
 from foldpath_ros.execution.limits import MAX_DIRECTION_STEP
 from foldpath_ros.execution.ordering import order_paths
-from foldpath_ros.execution.parallel import Outcome, RELAX_DEVIATION, retime_many
+from foldpath_ros.execution.parallel import Outcome, relaxation, retime_many
 from foldpath_ros.execution.path_filter import smooth_path
 import numpy as np
 
@@ -155,9 +155,7 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
     split = []
     limits = settings.limits
     relax = 2.0 * max(settings.path_smoothing, 0.01) if settings.relax_retime else 0.0
-    looser = replace(limits, max_deviation=RELAX_DEVIATION * limits.max_deviation)
-    note = (f'smoothed {1e3 * relax:.0f} mm and max_deviation '
-            f'{1e3 * looser.max_deviation:.0f} mm')
+    looser, note = relaxation(limits, relax)
     budget = settings.retime_plan_budget
     over = f'not retimed within {budget:g} s (retime_plan_budget)'
     spares = {index: list(others) for index, others in (alternates or {}).items()}

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from foldpath_ros.checks import setting, validate
 from foldpath_ros.execution import retime_all, smooth_path
+from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
@@ -59,9 +60,9 @@ class ScoreOptions:
                                 'category (figures)', 0)
     # As the planner does (PlannerSettings.path_smoothing); the expert's reference film uses
     # its paths as they are.
-    path_smoothing: float = setting(0.015, 'Low-pass applied to the predicted paths before '
-                                    'they are retimed for coverage (m; 0: raw predictions)',
-                                    0.0)
+    path_smoothing: float = setting(
+        DEFAULT_SIGMA, 'Low-pass applied to the predicted paths before they are retimed for '
+        'coverage (m; 0: raw predictions)', 0.0)
 
     def __post_init__(self):
         """Validate every field, naming it."""

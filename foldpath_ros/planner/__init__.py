@@ -11,11 +11,12 @@ The planner core: a FoldPath checkpoint and a point cloud in metres in, a :class
 No ROS: the node (``foldpath_ros.ros.node``) and ``foldpath plan`` are thin callers of
 :meth:`Planner.plan`.
 """
-from foldpath_ros.planner.core import cloud_extent, PlanCancelled, PlanInputError, Planner
+from foldpath_ros.planner.core import (cloud_extent, PlanCancelled, PlanInputError, Planner,
+                                       PreparedCloud)
 from foldpath_ros.planner.model_files import SHIPPED_MODEL, shipped_model_path
 from foldpath_ros.planner.plan import format_table, Plan, plan_table
 from foldpath_ros.planner.settings import PLANNER_CONTROL_PERIOD, PlannerSettings
 
 __all__ = ['PLANNER_CONTROL_PERIOD', 'Plan', 'PlanCancelled', 'PlanInputError', 'Planner',
-           'PlannerSettings', 'SHIPPED_MODEL', 'cloud_extent', 'format_table', 'plan_table',
-           'shipped_model_path']
+           'PlannerSettings', 'PreparedCloud', 'SHIPPED_MODEL', 'cloud_extent', 'format_table',
+           'plan_table', 'shipped_model_path']

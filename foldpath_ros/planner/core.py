@@ -21,11 +21,13 @@ The planner core: a point cloud in metres in, ordered and retimed spray paths ou
    (constant spray speed, jerk-limited) in ``retime_workers`` processes
    (:mod:`foldpath_ros.execution`).
 
-Step 1 is :meth:`Planner.prepare_points`; a caller that validated a cloud already (the node,
-on arrival) passes ``prepared=True`` to :meth:`Planner.plan`, so each cloud is prepared once.
+Step 1 is :meth:`Planner.prepare_points`, which returns a :class:`PreparedCloud`; a caller that
+validated a cloud already (the node, on arrival) passes that to :meth:`Planner.plan`, which
+takes it as it is, so each cloud is prepared once.
 Nothing here imports ROS; the node in ``foldpath_ros.ros.node`` is a thin adapter.
 Bad input raises :class:`PlanInputError` (a ``ValueError``) saying what is wrong.
 """
+from dataclasses import dataclass
 import math
 import time
 import uuid
@@ -41,6 +43,16 @@ import numpy as np
 MAX_COORDINATE = 1e7
 #: The dataset scale factor of a checkpoint (m per normalised unit).
 SCALE = Rule('Dataset scale factor of the checkpoint (m)', 'double', positive=True)
+
+
+@dataclass(frozen=True)
+class PreparedCloud:
+    """A cloud :meth:`Planner.prepare_points` validated: :meth:`Planner.plan` takes it as is."""
+
+    # (M, 3) float64 metres: the finite rows, within the cloud limits.
+    points: np.ndarray
+    # Rows of the cloud as the caller gave it (finite or not).
+    num_input: int
 
 
 class PlanInputError(ValueError):
@@ -145,7 +157,7 @@ class Planner:
 
     def prepare_points(self, points, settings=None):
         """
-        Return the finite rows of ``points`` as ``(M, 3)`` float64 metres, validated.
+        Return a :class:`PreparedCloud`: the finite rows of ``points`` ``(M, 3)``, validated.
 
         Raises :class:`PlanInputError` for a wrong shape, non-numeric data, fewer finite
         points than ``input_points`` or a cloud narrower than ``min_cloud_extent``.
@@ -180,7 +192,7 @@ class Planner:
             raise PlanInputError(
                 f'cloud spans {extent:.3g} m from its centroid (more than max_cloud_extent '
                 f'{settings.max_cloud_extent:g} m): not a part in metres')
-        return points
+        return PreparedCloud(points, total)
 
     def size_warning(self, points, settings=None):
         """
@@ -201,13 +213,13 @@ class Planner:
         return (f'part size {extent:.3g} m (largest distance from its centroid) is {ratio:.3g}x '
                 f"the model's training scale {self.normalization_scale:.3g} m{hint}")
 
-    def plan(self, points, settings=None, decode_ms=0.0, plan_id=None, cancelled=None,
-             prepared=False):
+    def plan(self, points, settings=None, decode_ms=0.0, plan_id=None, cancelled=None):
         """
         Plan spray paths for ``points`` ``(M, 3)`` metres; return a :class:`Plan`.
 
-        ``settings`` overrides this planner's settings for this call. ``prepared``: the points
-        come from :meth:`prepare_points` (same cloud limits), so they are not validated again.
+        ``settings`` overrides this planner's settings for this call. ``points`` may be a
+        :class:`PreparedCloud` from :meth:`prepare_points` (with the same ``input_points``):
+        it is not validated again.
         ``decode_ms`` (time the caller spent decoding and preparing the cloud) is added to
         the ``decode`` and ``total`` timings. ``cancelled()`` returning True stops the
         retiming early (the node's shutdown): :class:`PlanCancelled` is raised.
@@ -221,8 +233,9 @@ class Planner:
         settings = self.resolved(settings)
         workers = settings.workers()
         clock = _Clock()
-        num_input = len(points) if hasattr(points, '__len__') else 0
-        cloud = points if prepared else self.prepare_points(points, settings)
+        if not isinstance(points, PreparedCloud):
+            points = self.prepare_points(points, settings)
+        num_input, cloud = points.num_input, points.points
         num_finite = len(cloud)
         size_warning = self.size_warning(cloud, settings)
         clock.lap('decode')

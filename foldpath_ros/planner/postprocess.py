@@ -12,6 +12,7 @@ low-pass filtered along its arc length (``path_smoothing``).
 from dataclasses import dataclass
 
 from foldpath_ros.data.canonical import canonical_yaw, from_canonical, rotation_z
+from foldpath_ros.data.normalize import Normalization
 from foldpath_ros.execution import smooth_path
 import numpy as np
 
@@ -20,10 +21,8 @@ import numpy as np
 class NetworkFrame:
     """The network's frame of one cloud: ``network = R_z(yaw) (cloud - centre) / scale``."""
 
-    # (3,) m, the cloud's centroid.
-    centre: np.ndarray
-    # m per normalised unit (the checkpoint's dataset scale factor).
-    scale: float
+    # Centre on the cloud's centroid (m), divide by the checkpoint's dataset scale (m/unit).
+    normalization: Normalization
     # rad, the canonical yaw (0 for a checkpoint trained without it).
     yaw: float
     # (3, 3) rotation about z by ``yaw``.
@@ -32,22 +31,32 @@ class NetworkFrame:
     @classmethod
     def of_cloud(cls, cloud, scale, canonical):
         """Return the frame of ``cloud`` ``(M, 3)`` m; ``canonical``: turn into its yaw."""
-        centre = cloud.mean(axis=0)  # (3,)
-        yaw = canonical_yaw((cloud - centre) / scale) if canonical else 0.0
-        return cls(centre, float(scale), yaw, rotation_z(yaw))
+        normalization = Normalization(cloud.mean(axis=0), scale)
+        yaw = canonical_yaw(normalization.to_model(cloud)) if canonical else 0.0
+        return cls(normalization, yaw, rotation_z(yaw))
+
+    @property
+    def centre(self):
+        """Return the cloud's centroid ``(3,)`` m."""
+        return self.normalization.centre
+
+    @property
+    def scale(self):
+        """Return the checkpoint's dataset scale factor (m per normalised unit)."""
+        return self.normalization.scale
 
     def to_network(self, cloud):
         """Return ``cloud`` ``(M, 3)`` m in the network frame, float32 ``(M, 3)``."""
-        normalised = (cloud - self.centre) / self.scale  # (M, 3)
+        normalised = self.normalization.to_model(np.asarray(cloud, dtype=np.float64))
         return (normalised @ self.rotation.T).astype(np.float32)
 
     def to_cloud(self, path):
         """Return a network path ``(T, 6)`` in metres in the cloud's frame, unit directions."""
         path = from_canonical(np.asarray(path, dtype=np.float64), self.rotation)  # (T, 6)
-        positions = path[:, :3] * self.scale + self.centre  # (T, 3) metres
+        path = self.normalization.to_metres(path)  # (T, 6) metres
         norms = np.linalg.norm(path[:, 3:], axis=1, keepdims=True)
-        directions = path[:, 3:] / np.maximum(norms, 1e-12)  # (T, 3) unit
-        return np.concatenate([positions, directions], axis=1)  # (T, 6)
+        path[:, 3:] /= np.maximum(norms, 1e-12)  # unit directions
+        return path
 
 
 def select_queries(poses, confidences, threshold, max_paths):

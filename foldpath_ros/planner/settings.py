@@ -13,6 +13,7 @@ import math
 
 from foldpath_ros.checks import setting, validate
 from foldpath_ros.execution import auto_workers, RetimeLimits
+from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 
 #: The planner's trajectory sample period (s): 100 Hz. RetimeLimits' own default (4 ms) is a
 #: robot controller's period; the planner publishes every plan's trajectories, and 10 ms
@@ -55,9 +56,10 @@ class PlannerSettings:
     max_fps_input: int = setting(
         100_000, 'Clouds above this many points are thinned (seeded uniform subset) before '
         'farthest-point sampling', 1)
-    # 1.5 cm: expert cuboid paths filtered so keep 99 % of their paint coverage (94 % at 2 cm).
+    # 1.5 cm (execution.path_filter.DEFAULT_SIGMA, which says why).
     path_smoothing: float = setting(
-        0.015, 'Gaussian low-pass of each network path along its arc length before retiming '
+        DEFAULT_SIGMA,
+        'Gaussian low-pass of each network path along its arc length before retiming '
         '(m, standard deviation; 0: raw poses)', 0.0, 1.0)
     # The workers are started with ``spawn``, which imports the main module again: a script
     # that plans with more than one worker must keep its top-level code under

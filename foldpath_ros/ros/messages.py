@@ -185,7 +185,7 @@ class ToolSamples:
 
 
 def tool_samples(trajectory, tcp_standoff=0.0, nozzle_axis='+z'):
-    """Return :class:`ToolSamples` for a ``retime.Trajectory`` (TCP = point - standoff * dir)."""
+    """Return :class:`ToolSamples` of an ``execution.Trajectory`` (TCP = point - standoff dir)."""
     t = np.asarray(trajectory.t, dtype=np.float64)
     points = np.asarray(trajectory.positions, dtype=np.float64)
     directions = np.asarray(trajectory.directions, dtype=np.float64)

@@ -58,12 +58,14 @@ def all_reduce(values, op, dist_info):
 
 
 def max_op():
+    """Return the all-reduce MAX operation (torch.distributed imported only when used)."""
     import torch.distributed as dist
 
     return dist.ReduceOp.MAX
 
 
 def sum_op():
+    """Return the all-reduce SUM operation (torch.distributed imported only when used)."""
     import torch.distributed as dist
 
     return dist.ReduceOp.SUM
