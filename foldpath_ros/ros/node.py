@@ -324,7 +324,7 @@ class PlannerNode(Node):
                 return False
         try:
             points = decode_cloud(msg, max_points=self.get_parameter('max_cloud_points').value)
-            points = self.planner.prepare_points(points, self._settings())  # once per cloud
+            points = self.planner.prepare_points(points, self._settings())  # PreparedCloud
         except CloudError as error:
             self._reject('malformed cloud', str(error))
             return False
@@ -346,7 +346,7 @@ class PlannerNode(Node):
             # Prepared once, in _ingest: a refused cloud never reaches this point, so it never
             # displaces the latest valid one (replan goes on with that).
             plan = self.planner.plan(points, settings, decode_ms=decode_ms, plan_id=plan_id,
-                                     cancelled=self._shutting_down, prepared=True)
+                                     cancelled=self._shutting_down)
         except PlanCancelled:
             return _Result(False, 'planner is shutting down')
         override = self.get_parameter('frame_id').value
@@ -450,6 +450,11 @@ def _run(args):
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         rclpy.try_shutdown()
+        return 0
+    except Exception:  # noqa: B902 - a SIGINT mid-start invalidates the context under us
+        if rclpy.ok():
+            raise
+        rclpy.try_shutdown()  # stopped while starting (rclpy raises RCLError): a clean stop
         return 0
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
