@@ -342,12 +342,13 @@ def test_clouds_far_outside_metres_refused_or_warned(planner, points):
         shifted = points + 1e8
         with pytest.raises(PlanInputError, match='coordinate of 1e\\+08 m'):
             planner.prepare_points(shifted)
-    assert planner.size_warning(planner.prepare_points(points).points) is None
-    millimetres = planner.prepare_points(points * 1000.0).points
+    assert planner.size_warning(planner.prepare_points(points)) is None
+    millimetres = planner.prepare_points(points * 1000.0)
     warning = planner.size_warning(millimetres)
-    extent = float(np.linalg.norm(millimetres - millimetres.mean(axis=0), axis=1).max())
+    kept = millimetres.points
+    extent = float(np.linalg.norm(kept - kept.mean(axis=0), axis=1).max())
     assert warning and 'millimetres' in warning and f'{extent:.3g} m' in warning
-    tiny = planner.size_warning(planner.prepare_points(points * 0.01).points)
+    tiny = planner.size_warning(planner.prepare_points(points * 0.01))
     assert tiny and 'larger unit' in tiny
 
 

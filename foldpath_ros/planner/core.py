@@ -53,6 +53,8 @@ class PreparedCloud:
     points: np.ndarray
     # Rows of the cloud as the caller gave it (finite or not).
     num_input: int
+    # m, the largest distance of ``points`` from their centroid (:func:`cloud_extent`).
+    extent: float
 
 
 class PlanInputError(ValueError):
@@ -192,18 +194,19 @@ class Planner:
             raise PlanInputError(
                 f'cloud spans {extent:.3g} m from its centroid (more than max_cloud_extent '
                 f'{settings.max_cloud_extent:g} m): not a part in metres')
-        return PreparedCloud(points, total)
+        return PreparedCloud(points, total, extent)
 
-    def size_warning(self, points, settings=None):
+    def size_warning(self, cloud, settings=None):
         """
         Return a units warning when the cloud's size is far from the training scale, or None.
 
-        ``points`` are prepared ``(M, 3)`` metres. The model saw parts whose points lie about
-        ``normalization_scale`` from their centroid; ``size_warning_factor`` times larger or
-        smaller is outside what it was trained on (a part in millimetres reads 1000x larger).
+        ``cloud`` is a :class:`PreparedCloud` (its extent is reused). The model saw parts whose
+        points lie about ``normalization_scale`` from their centroid; ``size_warning_factor``
+        times larger or smaller is outside what it was trained on (a part in millimetres reads
+        1000x larger).
         """
         settings = self.resolved(settings)
-        extent = cloud_extent(points)
+        extent = cloud.extent
         ratio = extent / self.normalization_scale
         factor = settings.size_warning_factor
         if 1.0 / factor <= ratio <= factor:
@@ -237,7 +240,7 @@ class Planner:
             points = self.prepare_points(points, settings)
         num_input, cloud = points.num_input, points.points
         num_finite = len(cloud)
-        size_warning = self.size_warning(cloud, settings)
+        size_warning = self.size_warning(points, settings)
         clock.lap('decode')
 
         if len(cloud) > settings.max_fps_input:
