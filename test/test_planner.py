@@ -369,9 +369,75 @@ def test_duplicate_strokes_suppressed_before_retiming():
     neighbour = _stroke(offset=0.08)  # the next raster pass, 8 cm away: kept
     kept, duplicates = suppress_duplicates([first, again, neighbour], 0.02)
     assert kept == [0, 2]
-    ((index, of, gap),) = duplicates
-    assert (index, of) == (1, 0) and 0.0 < gap < 0.01
+    ((index, of, reason),) = duplicates
+    assert (index, of) == (1, 0)
+    gap = float(reason.split('mean distance ')[1].split(' mm')[0])
+    assert 0.0 < gap < 10.0, reason
     assert suppress_duplicates([first, again, neighbour], 0.0)[0] == [0, 1, 2]
+
+
+def _raster(passes, width=0.5, length=0.8, x=0.0, spray=(-1.0, 0.0, 0.0)):
+    """Return a boustrophedon on the plane x = ``x``: ``passes`` vertical passes, ``width`` m."""
+    pieces = []
+    for k, y in enumerate((np.arange(passes) + 0.5) * width / passes):
+        z = np.linspace(0.0, length, 81)
+        pieces.append(np.stack([np.full_like(z, x), np.full_like(z, y),
+                                z if k % 2 == 0 else z[::-1]], axis=1))
+    positions = np.concatenate(pieces)
+    return np.concatenate([positions, np.tile(spray, (len(positions), 1))], axis=1)
+
+
+def test_two_rasters_of_one_face_are_one_stroke():
+    """
+    Rasters of one face out of phase (5 vs 6 passes): the overlap test drops the second.
+
+    Its mean distance in arc-length order is far above duplicate_distance.
+    """
+    from foldpath_ros.execution.plan_retime import suppress_duplicates
+
+    five, six = _raster(5), _raster(6)
+    kept, duplicates = suppress_duplicates([five, six], 0.03, overlap=0.5)
+    assert kept == [0]
+    ((index, of, reason),) = duplicates
+    assert (index, of) == (1, 0) and 'duplicate_overlap 0.5' in reason, reason
+    share = float(reason.split('%')[0]) / 100.0
+    assert 0.5 < share < 1.0, reason
+    assert suppress_duplicates([five, six], 0.03, overlap=1.0)[0] == [0, 1]  # test off
+    assert suppress_duplicates([five, six], 0.03, overlap=share + 0.01)[0] == [0, 1]
+
+
+def test_overlap_needs_the_same_spray_side_and_the_same_band():
+    """
+    A thin board's other side and the neighbouring face's raster are different strokes.
+
+    The other side lies 2 cm away, spraying the other way; the neighbour 0.5 m along.
+    """
+    from foldpath_ros.execution.plan_retime import suppress_duplicates
+
+    front = _raster(5)
+    back = _raster(5, x=0.02, spray=(1.0, 0.0, 0.0))[::-1]
+    beside = _raster(5)
+    beside[:, 1] += 0.5  # the next face of a wall, 0.5 m along
+    kept, duplicates = suppress_duplicates([front, back, beside], 0.03, overlap=0.5)
+    assert kept == [0, 1, 2] and not duplicates
+
+
+@pytest.mark.parametrize('category', ['cuboids', 'windows', 'shelves', 'containers'])
+def test_no_expert_path_is_a_duplicate_of_another(category):
+    """
+    The expert's strokes of generated parts all survive the default duplicate tests.
+
+    So the tests cannot drop a stroke the expert paints (windows: bars a few cm apart).
+    """
+    from foldpath_ros.data.expert import expert_paths
+    from foldpath_ros.execution.plan_retime import suppress_duplicates
+
+    defaults = PlannerSettings()
+    for seed in range(3):
+        paths = expert_paths(make_part(category, seed))
+        kept, duplicates = suppress_duplicates(paths, defaults.duplicate_distance,
+                                               defaults.duplicate_overlap)
+        assert not duplicates and len(kept) == len(paths), (seed, duplicates)
 
 
 def test_retime_budgets_bound_the_work_and_say_what_was_cut():

@@ -3,9 +3,11 @@ A plan's paths from network candidates to ordered, retimed trajectories, in boun
 
 :func:`suppress_duplicates` drops a candidate that repeats a more confident one (two queries
 predicting the same stroke: its mean distance to the other, in either direction, below
-``duplicate_distance``), so the retimer never spends time on it and the gun never paints a
-stroke twice. :func:`order_and_retime` orders the survivors for execution once, retimes each
-one in its execution direction (``foldpath_ros.execution.parallel.retime_many``: a per-path and a
+``duplicate_distance``; or two rasters of one face a few centimetres out of phase: more than
+``duplicate_overlap`` of its points within ``duplicate_distance`` of the other's, spraying the
+same way), so the retimer never spends time on it and the gun never paints a stroke twice.
+:func:`order_and_retime` orders the survivors for execution once, retimes each one in its
+execution direction (``foldpath_ros.execution.parallel.retime_many``: a per-path and a
 per-plan time budget, one relaxed retry for a path the retimer refuses) and leaves out a path
 without a trajectory (the rest keep their order, so nothing is retimed twice). Every
 candidate left out comes back with its query and the reason, for the log, the diagnostics
@@ -21,8 +23,14 @@ from foldpath_ros.execution.parallel import Outcome, relaxation, retime_many
 from foldpath_ros.execution.path_filter import smooth_path
 import numpy as np
 
-# Points per path compared by the duplicate test (uniform in arc length).
+# Points per path compared by the mean-distance duplicate test (uniform in arc length).
 COMPARE_POINTS = 32
+# The overlap test's points: one per centimetre of path, between these counts.
+OVERLAP_SPACING = 0.01
+OVERLAP_POINTS = (16, 2048)
+# Two poses (or two paths, on average) spray the same way when their directions differ by
+# less than this (degrees).
+OVERLAP_ANGLE_DEG = 30.0
 # Pieces of a split path shorter than this (m) are not painted.
 MIN_PIECE_LENGTH = 0.01
 
@@ -56,33 +64,106 @@ class Retimed:
 
 
 def _resampled(path):
-    return resample_path(path, np.linspace(-1.0, 1.0, COMPARE_POINTS))[:, :3]
+    return resample_path(path, np.linspace(-1.0, 1.0, COMPARE_POINTS))
 
 
-def suppress_duplicates(candidates, distance):
+def _same_way(a, b):
+    """
+    Return whether poses ``a`` and ``b`` ``(K, 6)`` spray the same way on average.
+
+    Within ``OVERLAP_ANGLE_DEG``: the two sides of a thin board are different strokes.
+    """
+    return np.einsum('ij,ij->i', a[:, 3:], b[:, 3:]).mean() > np.cos(np.radians(
+        OVERLAP_ANGLE_DEG))
+
+
+def _dense(path):
+    """Return ``path`` resampled about 1 cm apart in arc length ``(M, 6)``, unit directions."""
+    length = float(np.linalg.norm(np.diff(path[:, :3], axis=0), axis=1).sum())
+    count = int(np.clip(np.ceil(length / OVERLAP_SPACING), *OVERLAP_POINTS))
+    return resample_path(path, np.linspace(-1.0, 1.0, count))
+
+
+class _Overlap:
+    """One candidate for the overlap test: its dense points, their KD-tree, its padded box."""
+
+    def __init__(self, path, radius):
+        from scipy.spatial import cKDTree
+
+        self.points = _dense(path)  # (M, 6)
+        self.tree = cKDTree(self.points[:, :3])
+        self.radius = radius
+        self.low = self.points[:, :3].min(axis=0) - radius  # (3,)
+        self.high = self.points[:, :3].max(axis=0) + radius  # (3,)
+
+    def share_near(self, other, at_most):
+        """
+        Return the share of this path's points near a same-way point of ``other``.
+
+        Near: within ``radius``; same-way: spray directions within ``OVERLAP_ANGLE_DEG``.
+        0.0 when a bound (the share of points inside ``other``'s padded box) shows it is at
+        most ``at_most``; the bound skips the neighbour search for paths on other faces.
+        """
+        positions = self.points[:, :3]
+        inside = np.all((positions >= other.low) & (positions <= other.high), axis=1)  # (M,)
+        if inside.mean() <= at_most:
+            return 0.0
+        rows = np.flatnonzero(inside)
+        near = other.tree.query_ball_point(positions[rows], self.radius)
+        counts = np.array([len(neighbours) for neighbours in near])  # (R,)
+        if not counts.sum():
+            return 0.0
+        owners = np.repeat(rows, counts)  # (sum,) row of each neighbour pair
+        partners = np.concatenate([neighbours for neighbours in near if neighbours])
+        same_way = np.einsum('ij,ij->i', self.points[owners, 3:], other.points[partners, 3:])
+        hit = np.zeros(len(positions), dtype=bool)
+        hit[owners[same_way > np.cos(np.radians(OVERLAP_ANGLE_DEG))]] = True
+        return float(hit.mean())
+
+
+def suppress_duplicates(candidates, distance, overlap=1.0):
     """
     Return ``(kept, duplicates)`` over ``candidates`` (paths ``(T, 6)``, most confident first).
 
-    ``kept`` lists the indices kept; ``duplicates`` ``(index, of, mean distance m)`` for each
-    candidate dropped because its mean point distance to the kept candidate ``of`` (compared
-    uniformly in arc length, forward or reversed) is below ``distance``. 0 keeps all.
+    ``kept`` lists the indices kept; ``duplicates`` ``(index, of, reason)`` for each candidate
+    dropped as a repeat of the kept candidate ``of``, because
+
+    * its mean point distance to ``of`` (compared uniformly in arc length, forward or
+      reversed, where their spray directions agree within 30 degrees on average) is below
+      ``distance`` (two predictions of one stroke), or
+    * more than ``overlap`` of its points lie within ``distance`` of a point of ``of`` whose
+      spray direction is within 30 degrees of theirs (it repaints ``of``'s band: for example
+      two rasters of one face out of phase). ``overlap`` 1 turns this test off.
+
+    ``distance`` 0 keeps all.
     """
     if distance <= 0 or len(candidates) < 2:
         return list(range(len(candidates))), []
-    samples = [_resampled(np.asarray(path, dtype=np.float64)) for path in candidates]
+    paths = [np.asarray(path, dtype=np.float64) for path in candidates]
+    samples = [_resampled(path) for path in paths]
+    overlaps = [_Overlap(path, distance) for path in paths] if overlap < 1.0 else None
     kept, duplicates = [], []
     for index, points in enumerate(samples):
         best, closest = None, np.inf
         for other in kept:
-            forward = np.linalg.norm(points - samples[other], axis=1).mean()
-            backward = np.linalg.norm(points[::-1] - samples[other], axis=1).mean()
-            gap = min(forward, backward)
-            if gap < closest:
-                best, closest = other, gap
+            for order in (points, points[::-1]):  # either direction
+                if _same_way(order, samples[other]):
+                    gap = np.linalg.norm(order[:, :3] - samples[other][:, :3], axis=1).mean()
+                    if gap < closest:
+                        best, closest = other, gap
         if best is not None and closest < distance:
-            duplicates.append((index, best, float(closest)))
-        else:
-            kept.append(index)
+            duplicates.append((index, best, f'mean distance {1e3 * closest:.1f} mm < '
+                               'duplicate_distance'))
+            continue
+        if overlaps is not None and kept:
+            shares = [overlaps[index].share_near(overlaps[other], overlap) for other in kept]
+            most = int(np.argmax(shares))
+            if shares[most] > overlap:
+                duplicates.append((index, kept[most], f'{shares[most]:.0%} of its points within '
+                                   f'{1e3 * distance:.0f} mm of that path, spraying the same '
+                                   f'way > duplicate_overlap {overlap:g}'))
+                continue
+        kept.append(index)
     return kept, duplicates
 
 

@@ -267,16 +267,17 @@ class Planner:
         clock.lap('smooth')
 
         # Duplicates out, then order and retime in bounded time (execution.plan_retime).
-        live, duplicates = suppress_duplicates(candidates, settings.duplicate_distance)
+        live, duplicates = suppress_duplicates(candidates, settings.duplicate_distance,
+                                               settings.duplicate_overlap)
         alternates = {}
         for index, of, _ in duplicates:
             alternates.setdefault(of, []).append(index)
         result = order_and_retime(candidates, live, settings, workers, cancelled, alternates)
         if cancelled is not None and cancelled():
             raise PlanCancelled('plan cancelled')
-        dropped = [{'query': int(keep[index]), 'reason': f'duplicate of query {int(keep[of])} '
-                    f'(mean distance {1e3 * gap:.1f} mm < duplicate_distance)'}
-                   for index, of, gap in duplicates if index not in result.promoted]
+        dropped = [{'query': int(keep[index]),
+                    'reason': f'duplicate of query {int(keep[of])} ({why})'}
+                   for index, of, why in duplicates if index not in result.promoted]
         dropped += [{'query': int(keep[index]), 'reason': reason}
                     for index, reason in result.dropped]
         # A piece of a split path stands for its parent's query (same confidence).

@@ -68,8 +68,12 @@ class PlannerSettings:
         0, 'Processes retiming the paths of a plan in parallel (0: one per CPU core, at most '
         '4; 1: in the planning thread)', 0, 64)
     duplicate_distance: float = setting(
-        0.02, 'Paths whose mean distance to a more confident one is below this are dropped as '
+        0.03, 'Paths whose mean distance to a more confident one is below this are dropped as '
         'duplicates before retiming (m; 0: keep all)', 0.0, 1.0)
+    duplicate_overlap: float = setting(
+        0.5, 'Paths with more than this share of their points within duplicate_distance of a '
+        'more confident one (spraying within 30 degrees of it) are dropped as duplicates: two '
+        'rasters of one face (1: off)', 0.0, 1.0)
     retime_path_budget: float = setting(
         2.0, 'Longest retiming of one path (s; 0: no limit); a path over it is cut and '
         'reported', 0.0, 600.0)
