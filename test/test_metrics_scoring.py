@@ -40,7 +40,7 @@ def test_oracle_predictions_score_perfectly(dataset, tmp_path):
     write_gt_as_predictions(dataset, tmp_path / 'pred')
     assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
                  '--out', str(tmp_path / 'report'), '--no-progress', '--no-figures',
-                 '--path-smoothing', '0']) == 0
+                 '--path-smoothing', '0', '--surface-snap', '0']) == 0
     summary = read_report(tmp_path / 'report')
     assert summary['AP_DTW'] == pytest.approx(100.0)
     assert summary['AP_DTW_50'] == pytest.approx(100.0)
@@ -50,6 +50,41 @@ def test_oracle_predictions_score_perfectly(dataset, tmp_path):
     assert summary['samples'] == 2 and summary['samples_without_prediction'] == 0
     assert summary['paths_per_part'] == summary['gt_paths_per_part'] == summary['gt_paths'] / 2
     assert (tmp_path / 'report' / 'report.md').read_text().count('| cuboids |') == 1
+
+
+def test_surface_snap_brings_offset_predictions_back_and_keeps_perfect_ones(dataset,
+                                                                            tmp_path):
+    """
+    The expert's paths 25 mm in front of the faces score low; snapped onto a scan, high.
+
+    Snapped as they are, the perfect (unshifted) ones keep AP 100 and, with the planner's
+    low-pass, their coverage (the few poses at edges move by millimetres).
+    """
+    write_gt_as_predictions(dataset, tmp_path / 'perfect')
+    for name in paintnet.read_split(dataset, 'cuboids', 'test'):
+        paths = [np.asarray(p, dtype=np.float64) for p in
+                 paintnet.read_sample(dataset / 'cuboids' / name).paths]
+        shifted = [np.concatenate([p[:, :3] - 0.025 * p[:, 3:], p[:, 3:]], axis=1)
+                   for p in paths]
+        layout.write_prediction(tmp_path / 'shifted', 'cuboids', name, shifted,
+                                np.full(len(shifted), 0.9))
+    summaries = {}
+    for pred, snap, coverage in (('shifted', '0', False), ('shifted', '0.03', False),
+                                 ('perfect', '0.03', True)):
+        out = tmp_path / f'{pred}_{snap}'
+        assert main(['score', '--pred', str(tmp_path / pred), '--data', str(dataset),
+                     '--out', str(out), '--no-progress', '--no-figures', '--surface-snap',
+                     snap] + ([] if coverage else ['--no-coverage'])) == 0
+        summaries[pred, snap] = read_report(out)
+        settings = json.loads((out / 'report.json').read_text())['settings']
+        assert settings['surface_snap_m'] == float(snap)
+    # on the faces the poses land back (F >= 0.5 for every path); the raster's turns in the
+    # air past the edges have no surface to land on and stay 25 mm out (hence not AP 100)
+    assert summaries['shifted', '0']['AP_DTW_50'] < 10.0
+    assert summaries['shifted', '0.03']['AP_DTW_50'] == pytest.approx(100.0)
+    assert summaries['shifted', '0.03']['AP_DTW'] > summaries['shifted', '0']['AP_DTW'] + 40.0
+    assert summaries['perfect', '0.03']['AP_DTW'] == pytest.approx(100.0)
+    assert summaries['perfect', '0.03']['coverage'] > 98.0
 
 
 def test_coverage_retimes_predictions_through_the_planner_low_pass(dataset, tmp_path):

@@ -36,6 +36,11 @@ def _add_scoring_arguments(parser):
     parser.add_argument('--path-smoothing', type=float, default=0.015,
                         help='low-pass (m) of the predicted paths before they are retimed for '
                         "coverage, as the planner does (default 0.015, the planner's; 0: raw)")
+    parser.add_argument('--surface-snap', type=float, default=0.03,
+                        help='move every predicted deposition point along its spray direction '
+                        'onto a 20,000-point scan of the part, by at most this (m), before '
+                        "scoring, as the planner does (default 0.03, the planner's; 0: score "
+                        'the predictions as they are, the paper)')
     parser.add_argument('--workers', type=int, default=1,
                         help='processes for the DTW F-scores (default 1)')
     parser.add_argument('--no-figures', action='store_true', help='write no PNG figures')
@@ -141,7 +146,8 @@ def _score_and_report(args, pred_dir, method, extra_settings):
     options = ScoreOptions(confidence_threshold=args.confidence_threshold,
                            coverage=not args.no_coverage,
                            coverage_samples=args.coverage_samples, workers=args.workers,
-                           max_samples=args.max_samples, path_smoothing=args.path_smoothing)
+                           max_samples=args.max_samples, path_smoothing=args.path_smoothing,
+                           surface_snap=args.surface_snap)
     categories = _categories(args)
     summaries, samples = score_predictions(pred_dir, args.data, args.split, categories,
                                            options, _progress(args))
@@ -150,7 +156,8 @@ def _score_and_report(args, pred_dir, method, extra_settings):
                     theta_deg=options.theta_deg, gt_max_spacing_m=options.gt_max_spacing,
                     confidence_threshold=options.confidence_threshold,
                     coverage=options.coverage, coverage_samples=options.coverage_samples,
-                    max_samples=options.max_samples, path_smoothing_m=options.path_smoothing)
+                    max_samples=options.max_samples, path_smoothing_m=options.path_smoothing,
+                    surface_snap_m=options.surface_snap)
     files = write_report(args.out, summaries, samples, method, settings,
                          figures=not args.no_figures)
     print(markdown_table(summaries, method))

@@ -3,6 +3,12 @@ Scoring a predictions folder against a PaintNet-format data set: the one path ev
 
 For each category of the data set, for the samples of a split (``test`` by default):
 
+- Surface snap (``surface_snap``, default the planner's 3 cm; 0: off): first, every
+  prediction's deposition points move along their spray directions onto a scan of the part
+  (20,000 points sampled on its mesh, seeded by the sample's index), as the planner moves
+  them onto the cloud it plans (:mod:`foldpath_ros.execution.surface_snap`). Everything
+  below scores the snapped predictions; 0 scores them as written (the paper's protocol).
+
 - Normalisation: the category's per-dataset factor from its *training* split
   (:func:`foldpath_ros.data.paintnet.dataset_scale_factor`, PaintNet's convention: each
   category is its own data set), centred on each sample's mesh-vertex mean; ``delta`` is in
@@ -28,11 +34,17 @@ from pathlib import Path
 from foldpath_ros.checks import setting, validate
 from foldpath_ros.execution import retime_all, smooth_path
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
+from foldpath_ros.execution.surface_snap import (DEFAULT_MAX_OFFSET, ScannedSurface,
+                                                 snap_to_surface)
 from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
 from foldpath_ros.metrics.predictions import read_prediction
 import numpy as np
+
+
+#: Points of the scan that predictions are snapped onto (the unseen-part checks' 20,000).
+SCAN_POINTS = 20_000
 
 
 @dataclass
@@ -63,6 +75,13 @@ class ScoreOptions:
     path_smoothing: float = setting(
         DEFAULT_SIGMA, 'Low-pass applied to the predicted paths before they are retimed for '
         'coverage (m; 0: raw predictions)', 0.0)
+
+    # As the planner does (PlannerSettings.surface_snap): every prediction's deposition points
+    # moved along their spray directions onto a scan of the part (SCAN_POINTS sampled on its
+    # mesh), before AP, PCD and coverage. 0 scores the predictions as they are (the paper).
+    surface_snap: float = setting(
+        DEFAULT_MAX_OFFSET, 'Move predicted deposition points along their spray directions onto a '
+        'scan of the part, by at most this, before scoring (m; 0: as they are)', 0.0, 0.5)
 
     def __post_init__(self):
         """Validate every field, naming it."""
@@ -98,6 +117,18 @@ def _confident(prediction, threshold):
     if keep.size == 0 and len(prediction.confidences):
         keep = np.array([int(np.argmax(prediction.confidences))])
     return keep
+
+
+def _snapped(prediction, mesh, index, max_offset):
+    """Return ``prediction`` with its paths snapped onto a seeded scan of ``mesh``."""
+    from foldpath_ros.data.surface import sample_surface
+    from foldpath_ros.metrics.predictions import SamplePrediction
+
+    scan = sample_surface(mesh.vertices, mesh.faces, SCAN_POINTS, np.random.default_rng(index))
+    surface = ScannedSurface(scan)
+    return SamplePrediction(paths=[snap_to_surface(path, surface, max_offset)
+                                   for path in prediction.paths],
+                            confidences=prediction.confidences)
 
 
 def _pcd_gt(gt_paths, poses_per_path):
@@ -146,6 +177,8 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
     for index, name in enumerate(wrap(names, desc=f'{category}: PCD, coverage', unit='sample')):
         sample = paintnet.read_sample(Path(data_root) / category / name)
         prediction = read_prediction(pred_root, category, name)
+        if options.surface_snap > 0 and prediction.paths:
+            prediction = _snapped(prediction, sample.mesh, index, options.surface_snap)
         norm = Normalization.for_mesh(sample.mesh.vertices, scale)
         gt_norm = [ap_dtw.densify_path(norm.to_model(p), spacing) for p in sample.paths]
         pred_norm = [norm.to_model(np.asarray(p, dtype=np.float64)) for p in prediction.paths]

@@ -14,9 +14,10 @@ The planner core: a point cloud in metres in, ordered and retimed spray paths ou
 4. run the network at ``num_waypoints`` values of ``s`` equispaced in [-1, 1], skipping the
    path head for queries under ``confidence_threshold``.
 5. keep paths with confidence >= threshold, at most ``max_paths``, highest confidence first.
-6. map them back to metres in the cloud's frame and low-pass filter each one along its arc
-   length (``path_smoothing`` m; steps 5-6 in :mod:`.postprocess`): the network's
-   millimetre zigzag would otherwise pin the speed.
+6. map them back to metres in the cloud's frame, move each deposition point along its spray
+   direction onto the cloud's surface (``surface_snap`` m at most) and low-pass filter each
+   path along its arc length (``path_smoothing`` m; steps 5-6 in :mod:`.postprocess`): the
+   network's millimetre zigzag would otherwise pin the speed.
 7. order them for execution, reversing paths where that is shorter, and retime each one
    (constant spray speed, jerk-limited) in ``retime_workers`` processes
    (:mod:`foldpath_ros.execution`).
@@ -263,7 +264,7 @@ class Planner:
             confidences = confidences[0].float().cpu().numpy()  # (N,)
         clock.lap('network')
 
-        keep, candidates = candidate_paths(poses, confidences, frame, settings)
+        keep, candidates = candidate_paths(poses, confidences, frame, settings, cloud)
         clock.lap('smooth')
 
         # Duplicates out, then order and retime in bounded time (execution.plan_retime).

@@ -6,14 +6,17 @@ The network's frame and the post-processing of its output: select, map back, smo
 turn about the vertical axis into the canonical yaw when the checkpoint was trained in it.
 :func:`candidate_paths` turns the network's output into the planner's candidates: the
 queries kept (confidence >= threshold, path head ran, at most ``max_paths``, most confident
-first), each path mapped back to metres in the cloud's frame with unit spray directions and
-low-pass filtered along its arc length (``path_smoothing``).
+first), each path mapped back to metres in the cloud's frame with unit spray directions, its
+deposition points moved onto the scanned surface (``surface_snap``,
+:mod:`foldpath_ros.execution.surface_snap`) and low-pass filtered along its arc length
+(``path_smoothing``).
 """
 from dataclasses import dataclass
 
 from foldpath_ros.data.canonical import canonical_yaw, from_canonical, rotation_z
 from foldpath_ros.data.normalize import Normalization
 from foldpath_ros.execution import smooth_path
+from foldpath_ros.execution.surface_snap import ScannedSurface, snap_to_surface
 import numpy as np
 
 
@@ -72,15 +75,19 @@ def select_queries(poses, confidences, threshold, max_paths):
     return keep[np.argsort(-confidences[keep], kind='stable')][:max_paths]
 
 
-def candidate_paths(poses, confidences, frame, settings):
+def candidate_paths(poses, confidences, frame, settings, cloud=None):
     """
     Return ``(keep (K,), candidates)``: the kept queries and their paths ``(T, 6)`` in metres.
 
-    ``settings`` (a ``PlannerSettings``) gives ``confidence_threshold``, ``max_paths`` and
-    ``path_smoothing``; ``frame`` the :class:`NetworkFrame` the network saw.
+    ``settings`` (a ``PlannerSettings``) gives ``confidence_threshold``, ``max_paths``,
+    ``surface_snap`` and ``path_smoothing``; ``frame`` the :class:`NetworkFrame` the network
+    saw; ``cloud`` ``(M, 3)`` metres the scanned surface the deposition points are snapped to
+    (None: not snapped).
     """
     keep = select_queries(poses, confidences, settings.confidence_threshold,
                           settings.max_paths)
-    candidates = [smooth_path(frame.to_cloud(poses[query]), settings.path_smoothing)
-                  for query in keep]
-    return keep, candidates
+    paths = [frame.to_cloud(poses[query]) for query in keep]
+    if cloud is not None and settings.surface_snap > 0 and paths:
+        surface = ScannedSurface(cloud)
+        paths = [snap_to_surface(path, surface, settings.surface_snap) for path in paths]
+    return keep, [smooth_path(path, settings.path_smoothing) for path in paths]

@@ -14,6 +14,7 @@ import math
 from foldpath_ros.checks import setting, validate
 from foldpath_ros.execution import auto_workers, RetimeLimits
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
+from foldpath_ros.execution.surface_snap import DEFAULT_MAX_OFFSET
 
 #: The planner's trajectory sample period (s): 100 Hz. RetimeLimits' own default (4 ms) is a
 #: robot controller's period; the planner publishes every plan's trajectories, and 10 ms
@@ -61,6 +62,9 @@ class PlannerSettings:
         DEFAULT_SIGMA,
         'Gaussian low-pass of each network path along its arc length before retiming '
         '(m, standard deviation; 0: raw poses)', 0.0, 1.0)
+    surface_snap: float = setting(
+        DEFAULT_MAX_OFFSET, 'Each deposition point moves along its spray direction onto the '
+        'scanned surface, by at most this (m; 0: off); before path_smoothing', 0.0, 0.5)
     # The workers are started with ``spawn``, which imports the main module again: a script
     # that plans with more than one worker must keep its top-level code under
     # ``if __name__ == '__main__':`` (the node and the CLI do).

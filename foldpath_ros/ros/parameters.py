@@ -100,8 +100,8 @@ LIMIT_PARAMETERS = ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_
 #: Parameters that map onto PlannerSettings (``PlannerSettings.replace`` names).
 SETTINGS_PARAMETERS = (
     'confidence_threshold', 'max_paths', 'num_waypoints', 'input_points') + LIMIT_PARAMETERS + (
-    'path_smoothing', 'retime_workers', 'duplicate_distance', 'duplicate_overlap',
-    'retime_path_budget', 'retime_plan_budget', 'relax_retime')
+    'surface_snap', 'path_smoothing', 'retime_workers', 'duplicate_distance',
+    'duplicate_overlap', 'retime_path_budget', 'retime_plan_budget', 'relax_retime')
 #: The node's own parameters (NodeOptions fields).
 OPTION_PARAMETERS = tuple(rules(NodeOptions))
 #: Fixed at start-up.
@@ -110,8 +110,9 @@ READ_ONLY = ('model_path', 'device', 'input_points', 'max_cloud_points', 'cloud_
 ORDER = ('model_path', 'device', 'input_points', 'max_cloud_points', 'cloud_reliability',
          'confidence_threshold', 'max_paths', 'num_waypoints', 'auto_plan', 'frame_id',
          'nozzle_axis', 'tcp_standoff') + LIMIT_PARAMETERS + (
-         'path_smoothing', 'duplicate_distance', 'duplicate_overlap', 'retime_path_budget',
-         'retime_plan_budget', 'relax_retime', 'retime_workers', 'replan_timeout')
+         'surface_snap', 'path_smoothing', 'duplicate_distance', 'duplicate_overlap',
+         'retime_path_budget', 'retime_plan_budget', 'relax_retime', 'retime_workers',
+         'replan_timeout')
 _CONSTRAINTS = {'device': DEVICES_HELP, 'frame_id': 'no whitespace'}
 
 
