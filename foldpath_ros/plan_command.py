@@ -40,6 +40,9 @@ def register(subparsers):
     parser.add_argument('--spray-speed', type=float, default=None, help='m/s (default 0.3)')
     parser.add_argument('--control-period', type=float, default=None,
                         help='trajectory sample period, s (default 0.01)')
+    parser.add_argument('--surface-snap', type=float, default=None,
+                        help='move each deposition point along its spray direction onto the '
+                        'part surface, by at most this, m (default 0.03; 0: off)')
     parser.add_argument('--path-smoothing', type=float, default=None,
                         help='Gaussian low-pass of each path along its arc length before '
                         'retiming, m (default 0.015; 0: the raw network poses)')
@@ -71,7 +74,8 @@ def plan_command(args):
         ('confidence_threshold', args.threshold), ('max_paths', args.max_paths),
         ('num_waypoints', args.num_waypoints), ('spray_speed', args.spray_speed),
         ('control_period', args.control_period), ('path_smoothing', args.path_smoothing),
-        ('retime_workers', args.retime_workers)) if value is not None}
+        ('surface_snap', args.surface_snap), ('retime_workers', args.retime_workers))
+        if value is not None}
     settings = PlannerSettings().replace(**changes)
     points, mesh = load_part_points(args.input, args.units, args.surface_points, args.seed)
     planner = Planner.from_checkpoint(checkpoint, device=args.device, settings=settings)

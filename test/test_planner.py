@@ -61,6 +61,9 @@ def plan(planner, points):
     ('home', (0.0, 1.0), 'home must be 3 finite'),
     ('path_smoothing', -0.01, 'path_smoothing must be'),
     ('path_smoothing', float('inf'), 'path_smoothing must be'),
+    ('surface_snap', -0.01, 'surface_snap must be'),
+    ('surface_snap', 0.6, 'surface_snap must be'),
+    ('duplicate_overlap', 1.5, 'duplicate_overlap must be'),
     ('retime_workers', -1, 'retime_workers must be an integer'),
     ('retime_workers', 1.5, 'retime_workers must be an integer'),
 ])
@@ -257,9 +260,10 @@ def test_plan_command_writes_json_and_png(tmp_path, checkpoint, part, points, ca
         out, png = tmp_path / f'{source.stem}{source.suffix}.json', tmp_path / 'plan.png'
         code = cli.main(['plan', '--checkpoint', str(checkpoint), '--input', str(source),
                          '--out', str(out), '--png', str(png), '--threshold', '0.0',
-                         '--max-paths', '3'])
+                         '--max-paths', '3', '--surface-snap', '0.02'])
         assert code == 0
         document = json.loads(out.read_text())
+        assert document['settings']['surface_snap'] == 0.02
         assert document['num_paths'] == len(document['paths']) <= 3
         first = document['paths'][0]
         assert len(first['poses'][0]) == 6 and len(first['trajectory']['t']) > 1
