@@ -10,6 +10,11 @@ their samples/s, i.e. time in training steps, evaluations excluded), and the hel
 position error, orientation error (1 - cos), F-score proxy and recall at F >= 0.5. The PNG
 plots position error and F-proxy against parts seen and against training minutes, so runs of
 different speed (model sizes) compare at equal CPU time as well as at equal data.
+
+A run warm-started (``foldpath train --init``) from another run's checkpoint at step S is put
+after it with ``--continues LABEL=BASE_LABEL@S``: its parts and minutes start at the base
+run's at step S (the base's evaluation there), so a second schedule continues the first's
+curve.
 """
 import argparse
 from pathlib import Path
@@ -45,6 +50,10 @@ def main(argv=None):
     parser.add_argument('--out', type=Path, help='PNG to write')
     parser.add_argument('--max-minutes', type=float, default=None,
                         help='only the evaluations within this many training minutes')
+    parser.add_argument('--continues', action='append', default=[],
+                        metavar='LABEL=BASE_LABEL@STEP',
+                        help="run LABEL was warm-started from BASE_LABEL's step STEP: offset "
+                        'its parts and minutes by the base run at that step (repeatable)')
     args = parser.parse_args(argv)
     curves = {}
     for spec in args.runs:
@@ -58,6 +67,20 @@ def main(argv=None):
             return 2
         curves[label] = [r for r in curve(folder)
                          if args.max_minutes is None or r['minutes'] <= args.max_minutes]
+    for spec in args.continues:
+        label, _, rest = spec.partition('=')
+        base, _, step = rest.rpartition('@')
+        if label not in curves or base not in curves or not step.isdigit():
+            print(f'--continues {spec}: expected LABEL=BASE_LABEL@STEP with both labels among '
+                  'the runs', file=sys.stderr)
+            return 2
+        at = [r for r in curves[base] if r['step'] == int(step)]
+        if not at:
+            print(f'--continues {spec}: {base} has no evaluation at step {step}',
+                  file=sys.stderr)
+            return 2
+        curves[label] = [dict(r, samples=r['samples'] + at[0]['samples'],
+                              minutes=r['minutes'] + at[0]['minutes']) for r in curves[label]]
     print('| run | step | parts seen | train min | position | orientation | F-proxy | '
           'recall@0.5 |')
     print('|---|---|---|---|---|---|---|---|')
