@@ -29,9 +29,12 @@ import itertools
 import numpy as np
 
 #: The planner's (and the scoring's) largest move (m). The network's deposition points sit
-#: 6-12 mm off a box's faces (issue 12's unseen boxes); 3 cm takes those in and stays below a
-#: shelf board's 1.8 cm thickness plus the layer spread, and the far side is a separate layer
-#: (GAP).
+#: 6-12 mm off a box's faces (issue 12's unseen boxes); 3 cm takes those in. The far side of
+#: a board or panel within reach (shelves: 1.8-2.5 cm boards, 6-12 mm back panels) is a
+#: separate layer (GAP) and never chosen. Measured on the procedural test split (the model
+#: card's protocol, 50 parts per category), the shipped model: AP_DTW 73.6 / 80.1 / 28.0 /
+#: 15.1 unsnapped, 77.9 / 80.2 / 33.4 / 15.7 snapped (cuboids / windows / shelves /
+#: containers).
 DEFAULT_MAX_OFFSET = 0.03
 # Two surface points more than this apart along the line (m) lie on different layers.
 GAP = 0.004
