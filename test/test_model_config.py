@@ -112,3 +112,17 @@ def test_base_presets_merge_and_loops_are_refused(tmp_path):
     (tmp_path / 'c.yaml').write_text('base: missing.yaml\n')
     with pytest.raises(FileNotFoundError, match='missing.yaml'):
         load_config_file(tmp_path / 'c.yaml')
+
+
+def test_numbers_read_as_yaml_1_2_reads_them(tmp_path):
+    """``lr: 5e-5`` (no dot: a string to PyYAML's YAML 1.1) is a float; words stay words."""
+    from foldpath_ros.model.config import load_yaml
+
+    assert load_yaml('a: 5e-5\nb: 1.5e-4\nc: 1E3\nd: .5\ne: 12\nf: e5\ng: 1e\nh: .inf') == {
+        'a': 5e-5, 'b': 1.5e-4, 'c': 1000.0, 'd': 0.5, 'e': 12, 'f': 'e5', 'g': '1e',
+        'h': float('inf')}
+    assert yaml.safe_load('a: 5e-5') == {'a': '5e-5'}  # the trap load_yaml removes
+    (tmp_path / 'lr.yaml').write_text(yaml.safe_dump({'model': small_dict()}) +
+                                      'train:\n  lr: 5e-5\n')
+    _, rest = load_config_file(tmp_path / 'lr.yaml')
+    assert rest == {'train': {'lr': 5e-5}}

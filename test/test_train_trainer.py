@@ -238,6 +238,9 @@ def test_cli_train_stop_and_resume(tmp_path, capsys):
     assert main(['train', '--config', str(config), '--data', 'stream', '--out',
                  str(tmp_path / 'x'), '--set', 'no_such_field=1'] + common) == 1
     assert 'unknown field' in capsys.readouterr().err
+    assert main(['train', '--config', str(config), '--data', 'stream', '--out',
+                 str(tmp_path / 'x'), '--set', 'lr=fast'] + common) == 1
+    assert "train.lr must be a positive finite number <= 1, got 'fast'" in capsys.readouterr().err
     assert main(['train', '--config', str(config), '--data', str(tmp_path / 'missing'),
                  '--out', str(tmp_path / 'y')] + common) == 1
     assert 'not a folder' in capsys.readouterr().err

@@ -259,6 +259,30 @@ def _deep_merge(base, override):
     return merged
 
 
+def load_yaml(text):
+    """
+    Return the YAML document ``text``, numbers read as YAML 1.2 reads them.
+
+    PyYAML follows YAML 1.1, where ``5e-5`` and ``1e3`` (no dot) are strings; a learning rate
+    written that way would reach the config as text. Here any plain scalar that is a decimal
+    float (``5e-5``, ``1E3``, ``.5``) is a float. Raises ``yaml.YAMLError`` as ``safe_load``.
+    """
+    import re
+
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_implicit_resolver(
+        'tag:yaml.org,2002:float',
+        re.compile(r'^[-+]?(?:[0-9][0-9_]*\.[0-9_]*(?:[eE][-+]?[0-9]+)?'
+                   r'|[0-9][0-9_]*[eE][-+]?[0-9]+|\.[0-9_]+(?:[eE][-+]?[0-9]+)?'
+                   r'|\.(?:inf|Inf|INF)|[-+]\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$'),
+        list('-+0123456789.'))
+    return yaml.load(text, Loader=Loader)  # noqa: S506 (a SafeLoader subclass)
+
+
 def _read_yaml_document(path, chain=()):
     import yaml
 
@@ -266,7 +290,7 @@ def _read_yaml_document(path, chain=()):
     if path.resolve() in chain:
         raise ValueError(f'{path}: "base:" chain loops back to itself')
     try:
-        document = yaml.safe_load(path.read_text())
+        document = load_yaml(path.read_text())
     except FileNotFoundError:
         raise FileNotFoundError(f'config file not found: {path}') from None
     except yaml.YAMLError as error:

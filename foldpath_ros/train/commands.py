@@ -60,6 +60,8 @@ def register(subparsers):
 def _overrides(args):
     import yaml
 
+    from foldpath_ros.model.config import load_yaml
+
     values = {}
     for name, key in (('epochs', 'epochs'), ('max_steps', 'max_steps'),
                       ('batch_size', 'batch_size'), ('lr', 'lr'), ('workers', 'workers'),
@@ -74,7 +76,7 @@ def _overrides(args):
         if not sep or not key.strip():
             raise ValueError(f'--set expects KEY=VALUE, got {assignment!r}')
         try:
-            values[key.strip()] = yaml.safe_load(text)
+            values[key.strip()] = load_yaml(text)
         except yaml.YAMLError as error:
             raise ValueError(f'--set {assignment!r}: VALUE is not valid YAML: {error}') from None
     return values

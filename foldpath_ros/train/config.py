@@ -18,6 +18,7 @@ from .waypoints import S_SAMPLINGS
 _OPTIONAL_COUNT = Rule('a count or null', 'int', low=1, optional=True)
 _INDEX = Rule('a count from 0', 'int', low=0)
 _NON_NEGATIVE = Rule('a number >= 0', 'double', low=0.0)
+_LEARNING_RATE = Rule('a number in (0, 1)', 'double', 0.0, 1.0, positive=True)
 # train-config fields that may change on resume without changing the results
 RESUME_FREE = ('workers', 'log_every', 'checkpoint_every', 'checkpoint_minutes')
 
@@ -109,6 +110,8 @@ class TrainConfig:
             check(f'train.{name}', getattr(self, name), _OPTIONAL_COUNT)
         for name in ('patience', 'workers', 'seed', 'stream_seed_start', 'heldout_seed_start'):
             check(f'train.{name}', getattr(self, name), _INDEX)
+        check('train.lr', self.lr, _LEARNING_RATE)
+        check('train.lr_min', self.lr_min, _NON_NEGATIVE)
         if not (0.0 < self.lr < 1.0 and 0.0 <= self.lr_min <= self.lr):
             raise ValueError(f'train.lr must be in (0, 1) and 0 <= lr_min <= lr, got '
                              f'lr={self.lr}, lr_min={self.lr_min}')
