@@ -339,6 +339,17 @@ def test_init_warm_starts_from_a_checkpoint(tmp_path, capsys):
     assert json.loads((out / 'run_config.json').read_text())['init_from']['step'] == 77
     assert main(['train', '--out', str(out), '--resume', '--init', str(source)]) == 1
     assert '--init starts a new run' in capsys.readouterr().err
+    # A fine-tune on another category keeps the source's scale (the weights are tied to it),
+    # and so does its resume.
+    windows = tmp_path / 'windows'
+    fine_tune = ['train', '--config', str(preset), '--data', 'stream', '--out', str(windows),
+                 '--init', str(source), '--categories', 'windows', '--no-progress',
+                 '--threads', '1', '--set', 'centre=surface']
+    assert main(fine_tune + ['--stop-at-step', '1']) == 0
+    assert load_checkpoint(windows / 'last').normalization_scale == pytest.approx(scale)
+    assert main(['train', '--out', str(windows), '--resume', '--no-progress']) == 0
+    assert load_checkpoint(windows / 'last').metadata['step'] == 2
+    assert load_checkpoint(windows / 'last').normalization_scale == pytest.approx(scale)
     assert main(['train', '--config', str(preset), '--data', 'stream', '--out',
                  str(tmp_path / 'z'), '--init', str(tmp_path / 'missing.safetensors')]
                 + common) == 1

@@ -116,14 +116,44 @@ def _configs(args):
     return model_config, TrainConfig.from_dict(train, f'{args.config}: train'), args.data
 
 
-def _stream_data(config, model_config, dist_info, total_samples):
-    """Return ``(train_data, heldout_items, scale, categories)`` for ``--data stream``."""
+def _inherited_scale(args):
+    """
+    Return the normalisation scale a streamed run inherits, or None (the categories' own).
+
+    ``--init CKPT``: the checkpoint's; ``--resume`` of a warm-started run: its own last
+    checkpoint's (the one it inherited). A missing or broken file is left to the trainer,
+    which refuses it with a clear error.
+    """
+    from foldpath_ros.model.checkpoint import CheckpointError, load_checkpoint
+
+    if args.init is not None:
+        source = args.init
+    elif args.resume and (args.out / 'last.safetensors').is_file() and json.loads(
+            (args.out / 'run_config.json').read_text()).get('init_from'):
+        source = args.out / 'last.safetensors'
+    else:
+        return None
+    try:
+        return float(load_checkpoint(source).normalization_scale)
+    except (CheckpointError, FileNotFoundError, ValueError, OSError):
+        return None
+
+
+def _stream_data(config, model_config, dist_info, total_samples, scale=None):
+    """
+    Return ``(train_data, heldout_items, scale, categories)`` for ``--data stream``.
+
+    ``scale`` (m per normalised unit) defaults to the categories' procedural factor; a run
+    warm-started from a checkpoint keeps that checkpoint's (its weights are tied to it), so a
+    fine-tune on one category of an all-category model sees parts at the scale it learnt.
+    """
     from foldpath_ros.data.streaming import procedural_scale_factor, StreamingParts
 
     from .sources import StreamData
 
     categories = list(config.categories)
-    scale = procedural_scale_factor(categories)
+    if scale is None:
+        scale = procedural_scale_factor(categories)
     stream = StreamingParts(categories, seed_start=config.stream_seed_start,
                             num_points=model_config.num_points, scale=scale,
                             length=max(total_samples, 1), centre=config.centre)
@@ -195,8 +225,8 @@ def run_train(args):
                            if data == 'stream' else None)
         if data == 'stream':
             total = (config.max_steps or config.epochs * steps_per_epoch) * config.batch_size
-            train_data, heldout, scale, categories = _stream_data(config, model_config,
-                                                                  dist_info, total)
+            train_data, heldout, scale, categories = _stream_data(
+                config, model_config, dist_info, total, _inherited_scale(args))
         else:
             train_data, heldout, scale, categories = _folder_data(data, config, model_config,
                                                                   dist_info)
