@@ -120,6 +120,26 @@ def _read_document(json_path):
     return document
 
 
+def _scale(document, json_path):
+    scale = document['normalization_scale']
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (
+            math.isfinite(scale) and scale > 0):
+        raise CheckpointError(f'{json_path}: normalization_scale must be a positive number of '
+                              f'metres, got {scale!r}')
+    return float(scale)
+
+
+def read_normalization_scale(path):
+    """
+    Return a checkpoint's normalisation scale (m) from its JSON alone, weights not loaded.
+
+    ``path``: stem or either file name. Raises :class:`CheckpointError` as
+    :func:`load_checkpoint` does for the JSON.
+    """
+    _, json_path = checkpoint_paths(path)
+    return _scale(_read_document(json_path), json_path)
+
+
 def load_checkpoint(path, device='cpu'):
     """
     Load ``X.safetensors`` + ``X.json`` (``path``: stem or either name) into a LoadedCheckpoint.
@@ -142,11 +162,7 @@ def load_checkpoint(path, device='cpu'):
         config = model_config_from_dict(document['model'])
     except ValueError as error:
         raise CheckpointError(f'{json_path}: bad architecture: {error}') from None
-    scale = document['normalization_scale']
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (
-            math.isfinite(scale) and scale > 0):
-        raise CheckpointError(f'{json_path}: normalization_scale must be a positive number of '
-                              f'metres, got {scale!r}')
+    scale = _scale(document, json_path)
     categories = document['categories']
     if not isinstance(categories, list) or not all(isinstance(c, str) for c in categories):
         raise CheckpointError(f'{json_path}: categories must be a list of names')
@@ -184,5 +200,5 @@ def load_checkpoint(path, device='cpu'):
     model.to(device).eval()
     metadata = dict(metadata)
     metadata.setdefault('versions', document.get('versions', {}))
-    return LoadedCheckpoint(model=model, config=config, normalization_scale=float(scale),
+    return LoadedCheckpoint(model=model, config=config, normalization_scale=scale,
                             categories=tuple(categories), metadata=metadata)

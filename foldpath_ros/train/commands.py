@@ -83,7 +83,14 @@ def _overrides(args):
 
 
 def _configs(args):
-    """Return ``(model_config, train_config, data_spec)`` for a new or resumed run."""
+    """
+    Return ``(model_config, train_config, data_spec, scale)`` for a new or resumed run.
+
+    ``scale`` is the normalisation scale the run is tied to, or None for a new run from
+    scratch (its data's own): a resumed run's recorded one, a warm start's checkpoint's (its
+    weights are tied to it, so a one-category fine-tune of an all-category model keeps it).
+    """
+    from foldpath_ros.model.checkpoint import read_normalization_scale
     from foldpath_ros.model.config import load_config_file, model_config_from_dict
 
     from .config import RESUME_FREE, TrainConfig
@@ -107,45 +114,23 @@ def _configs(args):
         if args.data and stored and args.data != stored and 'stream' in (args.data, stored):
             raise ValueError(f'--resume: the run trained on --data {document["data"]}, '
                              f'not {args.data}')
-        return model_config, TrainConfig.from_dict(train, f'{run_config}: train'), data
+        return (model_config, TrainConfig.from_dict(train, f'{run_config}: train'), data,
+                document.get('normalization_scale'))
     if args.config is None or args.data is None:
         raise ValueError('train: --config and --data are required (unless --resume)')
     model_config, rest = load_config_file(args.config)
     train = dict(rest.get('train') or {})
     train.update(overrides)
-    return model_config, TrainConfig.from_dict(train, f'{args.config}: train'), args.data
-
-
-def _inherited_scale(args):
-    """
-    Return the normalisation scale a streamed run inherits, or None (the categories' own).
-
-    ``--init CKPT``: the checkpoint's; ``--resume`` of a warm-started run: its own last
-    checkpoint's (the one it inherited). A missing or broken file is left to the trainer,
-    which refuses it with a clear error.
-    """
-    from foldpath_ros.model.checkpoint import CheckpointError, load_checkpoint
-
-    if args.init is not None:
-        source = args.init
-    elif args.resume and (args.out / 'last.safetensors').is_file() and json.loads(
-            (args.out / 'run_config.json').read_text()).get('init_from'):
-        source = args.out / 'last.safetensors'
-    else:
-        return None
-    try:
-        return float(load_checkpoint(source).normalization_scale)
-    except (CheckpointError, FileNotFoundError, ValueError, OSError):
-        return None
+    scale = None if args.init is None else read_normalization_scale(args.init)
+    return model_config, TrainConfig.from_dict(train, f'{args.config}: train'), args.data, scale
 
 
 def _stream_data(config, model_config, dist_info, total_samples, scale=None):
     """
     Return ``(train_data, heldout_items, scale, categories)`` for ``--data stream``.
 
-    ``scale`` (m per normalised unit) defaults to the categories' procedural factor; a run
-    warm-started from a checkpoint keeps that checkpoint's (its weights are tied to it), so a
-    fine-tune on one category of an all-category model sees parts at the scale it learnt.
+    ``scale`` (m per normalised unit, from :func:`_configs`) defaults to the categories'
+    procedural factor.
     """
     from foldpath_ros.data.streaming import procedural_scale_factor, StreamingParts
 
@@ -218,15 +203,15 @@ def run_train(args):
     if args.init is not None and args.resume:
         raise ValueError('--init starts a new run from a checkpoint; --resume continues one '
                          '(its weights are in its state): use one of them')
-    model_config, config, data = _configs(args)
+    model_config, config, data, scale = _configs(args)
     dist_info = init_distributed(args.device)
     try:
         steps_per_epoch = (config.stream_epoch_size // config.batch_size
                            if data == 'stream' else None)
         if data == 'stream':
             total = (config.max_steps or config.epochs * steps_per_epoch) * config.batch_size
-            train_data, heldout, scale, categories = _stream_data(
-                config, model_config, dist_info, total, _inherited_scale(args))
+            train_data, heldout, scale, categories = _stream_data(config, model_config,
+                                                                  dist_info, total, scale)
         else:
             train_data, heldout, scale, categories = _folder_data(data, config, model_config,
                                                                   dist_info)
