@@ -9,6 +9,7 @@ JSON files. All lengths (radii) are in the network's normalised space (metres di
 dataset scale factor, so a part spans roughly [-1, 1]).
 """
 from dataclasses import asdict, dataclass, field, fields
+import functools
 from pathlib import Path
 
 from foldpath_ros.checks import check, Rule
@@ -259,14 +260,9 @@ def _deep_merge(base, override):
     return merged
 
 
-def load_yaml(text):
-    """
-    Return the YAML document ``text``, numbers read as YAML 1.2 reads them.
-
-    PyYAML follows YAML 1.1, where ``5e-5`` and ``1e3`` (no dot) are strings; a learning rate
-    written that way would reach the config as text. Here any plain scalar that is a decimal
-    float (``5e-5``, ``1E3``, ``.5``) is a float. Raises ``yaml.YAMLError`` as ``safe_load``.
-    """
+@functools.lru_cache(maxsize=1)
+def _yaml_loader():
+    """Return a ``yaml.SafeLoader`` subclass that reads floats as YAML 1.2 does (built once)."""
     import re
 
     import yaml
@@ -280,7 +276,20 @@ def load_yaml(text):
                    r'|[0-9][0-9_]*[eE][-+]?[0-9]+|\.[0-9_]+(?:[eE][-+]?[0-9]+)?'
                    r'|\.(?:inf|Inf|INF)|[-+]\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$'),
         list('-+0123456789.'))
-    return yaml.load(text, Loader=Loader)  # noqa: S506 (a SafeLoader subclass)
+    return Loader
+
+
+def load_yaml(text):
+    """
+    Return the YAML document ``text``, numbers read as YAML 1.2 reads them.
+
+    PyYAML follows YAML 1.1, where ``5e-5`` and ``1e3`` (no dot) are strings; a learning rate
+    written that way would reach the config as text. Here any plain scalar that is a decimal
+    float (``5e-5``, ``1E3``, ``.5``) is a float. Raises ``yaml.YAMLError`` as ``safe_load``.
+    """
+    import yaml
+
+    return yaml.load(text, Loader=_yaml_loader())  # noqa: S506 (a SafeLoader subclass)
 
 
 def _read_yaml_document(path, chain=()):

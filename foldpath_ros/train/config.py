@@ -112,7 +112,7 @@ class TrainConfig:
             check(f'train.{name}', getattr(self, name), _INDEX)
         check('train.lr', self.lr, _LEARNING_RATE)
         check('train.lr_min', self.lr_min, _NON_NEGATIVE)
-        if not (0.0 < self.lr < 1.0 and 0.0 <= self.lr_min <= self.lr):
+        if not self.lr_min <= self.lr < 1.0:  # numbers now; the rules checked the ranges
             raise ValueError(f'train.lr must be in (0, 1) and 0 <= lr_min <= lr, got '
                              f'lr={self.lr}, lr_min={self.lr_min}')
         for name in ('weight_decay', 'grad_clip', 'checkpoint_minutes'):
