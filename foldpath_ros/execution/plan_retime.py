@@ -16,11 +16,12 @@ and the ``replan`` answer.
 from dataclasses import dataclass, field
 import time
 
-from foldpath_ros.data.sampling import resample_path
+from foldpath_ros.data.sampling import arc_length, resample_path
 from foldpath_ros.execution.limits import MAX_DIRECTION_STEP
 from foldpath_ros.execution.ordering import order_paths
 from foldpath_ros.execution.parallel import Outcome, relaxation, retime_many
 from foldpath_ros.execution.path_filter import smooth_path
+from foldpath_ros.execution.surface_snap import neighbour_pairs
 import numpy as np
 
 # Points per path compared by the mean-distance duplicate test (uniform in arc length).
@@ -31,6 +32,7 @@ OVERLAP_POINTS = (16, 2048)
 # Two poses (or two paths, on average) spray the same way when their directions differ by
 # less than this (degrees).
 OVERLAP_ANGLE_DEG = 30.0
+_SAME_WAY_COS = float(np.cos(np.radians(OVERLAP_ANGLE_DEG)))
 # Pieces of a split path shorter than this (m) are not painted.
 MIN_PIECE_LENGTH = 0.01
 
@@ -73,13 +75,12 @@ def _same_way(a, b):
 
     Within ``OVERLAP_ANGLE_DEG``: the two sides of a thin board are different strokes.
     """
-    return np.einsum('ij,ij->i', a[:, 3:], b[:, 3:]).mean() > np.cos(np.radians(
-        OVERLAP_ANGLE_DEG))
+    return np.einsum('ij,ij->i', a[:, 3:], b[:, 3:]).mean() > _SAME_WAY_COS
 
 
 def _dense(path):
     """Return ``path`` resampled about 1 cm apart in arc length ``(M, 6)``, unit directions."""
-    length = float(np.linalg.norm(np.diff(path[:, :3], axis=0), axis=1).sum())
+    length = float(arc_length(path[:, :3])[-1])
     count = int(np.clip(np.ceil(length / OVERLAP_SPACING), *OVERLAP_POINTS))
     return resample_path(path, np.linspace(-1.0, 1.0, count))
 
@@ -109,15 +110,11 @@ class _Overlap:
         if inside.mean() <= at_most:
             return 0.0
         rows = np.flatnonzero(inside)
-        near = other.tree.query_ball_point(positions[rows], self.radius)
-        counts = np.array([len(neighbours) for neighbours in near])  # (R,)
-        if not counts.sum():
-            return 0.0
-        owners = np.repeat(rows, counts)  # (sum,) row of each neighbour pair
-        partners = np.concatenate([neighbours for neighbours in near if neighbours])
+        owners, partners = neighbour_pairs(other.tree, positions[rows], self.radius)
+        owners = rows[owners]  # (K,) this path's row of each neighbour pair
         same_way = np.einsum('ij,ij->i', self.points[owners, 3:], other.points[partners, 3:])
         hit = np.zeros(len(positions), dtype=bool)
-        hit[owners[same_way > np.cos(np.radians(OVERLAP_ANGLE_DEG))]] = True
+        hit[owners[same_way > _SAME_WAY_COS]] = True
         return float(hit.mean())
 
 
@@ -141,7 +138,13 @@ def suppress_duplicates(candidates, distance, overlap=1.0):
         return list(range(len(candidates))), []
     paths = [np.asarray(path, dtype=np.float64) for path in candidates]
     samples = [_resampled(path) for path in paths]
-    overlaps = [_Overlap(path, distance) for path in paths] if overlap < 1.0 else None
+    overlaps = {}  # candidate -> _Overlap, built when first compared
+
+    def overlap_of(index):
+        if index not in overlaps:
+            overlaps[index] = _Overlap(paths[index], distance)
+        return overlaps[index]
+
     kept, duplicates = [], []
     for index, points in enumerate(samples):
         best, closest = None, np.inf
@@ -155,8 +158,8 @@ def suppress_duplicates(candidates, distance, overlap=1.0):
             duplicates.append((index, best, f'mean distance {1e3 * closest:.1f} mm < '
                                'duplicate_distance'))
             continue
-        if overlaps is not None and kept:
-            shares = [overlaps[index].share_near(overlaps[other], overlap) for other in kept]
+        if overlap < 1.0 and kept:
+            shares = [overlap_of(index).share_near(overlap_of(other), overlap) for other in kept]
             most = int(np.argmax(shares))
             if shares[most] > overlap:
                 duplicates.append((index, kept[most], f'{shares[most]:.0%} of its points within '

@@ -77,6 +77,21 @@ class ScannedSurface:
         self.radius = float(radius)
 
 
+def neighbour_pairs(tree, points, radius):
+    """
+    Return ``(owner, found)``, the flattened ball query of ``points`` ``(T, 3)`` in ``tree``.
+
+    ``owner`` ``(K,)`` is the row of ``points`` and ``found`` ``(K,)`` the tree row of each
+    pair closer than ``radius`` (a ``scipy.spatial.cKDTree``), in no particular order.
+    """
+    near = tree.query_ball_point(points, radius, return_sorted=False)
+    counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))  # (T,)
+    owner = np.repeat(np.arange(len(near)), counts)
+    found = np.fromiter(itertools.chain.from_iterable(near), dtype=np.int64,
+                        count=int(counts.sum()))
+    return owner, found
+
+
 def _first_layer(owner, along):
     """
     Return the indices of the points on each pose's first layer.
@@ -161,13 +176,9 @@ def snap_to_surface(path, surface, max_offset):
     norms = np.linalg.norm(directions, axis=1, keepdims=True)
     directions = directions / np.maximum(norms, 1e-12)  # (T, 3)
     reach = float(np.hypot(max_offset, surface.radius))
-    near = surface.tree.query_ball_point(positions, reach, return_sorted=False)
-    counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))  # (T,)
-    if not counts.sum():
+    owner, found = neighbour_pairs(surface.tree, positions, reach)  # (K,) pose, cloud row
+    if not len(owner):
         return path
-    owner = np.repeat(np.arange(len(path)), counts)  # (K,) the pose of each found point
-    found = np.fromiter(itertools.chain.from_iterable(near), dtype=np.int64,
-                        count=int(counts.sum()))  # (K,) cloud rows
     offsets = surface.points[found] - positions[owner]  # (K, 3)
     along = np.einsum('ij,ij->i', offsets, directions[owner])  # (K,) t of each point
     lateral = np.linalg.norm(offsets - along[:, None] * directions[owner], axis=1)

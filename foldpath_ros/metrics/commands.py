@@ -33,10 +33,10 @@ def _add_scoring_arguments(parser):
                         help='skip the paint-coverage simulation (the slow part)')
     parser.add_argument('--coverage-samples', type=int, default=None,
                         help='simulate coverage on at most K samples per category')
-    parser.add_argument('--path-smoothing', type=float, default=0.015,
+    parser.add_argument('--path-smoothing', type=float, default=None,
                         help='low-pass (m) of the predicted paths before they are retimed for '
                         "coverage, as the planner does (default 0.015, the planner's; 0: raw)")
-    parser.add_argument('--surface-snap', type=float, default=0.03,
+    parser.add_argument('--surface-snap', type=float, default=None,
                         help='move every predicted deposition point along its spray direction '
                         'onto a 20,000-point scan of the part, by at most this (m), before '
                         "scoring, as the planner does (default 0.03, the planner's; 0: score "
@@ -143,11 +143,14 @@ def _score_and_report(args, pred_dir, method, extra_settings):
     from foldpath_ros.metrics.report import markdown_table, write_report
     from foldpath_ros.metrics.scoring import score_predictions, ScoreOptions
 
+    # the planner's path_smoothing and surface_snap unless given (ScoreOptions' defaults)
+    planner_like = {key: value for key, value in (('path_smoothing', args.path_smoothing),
+                                                  ('surface_snap', args.surface_snap))
+                    if value is not None}
     options = ScoreOptions(confidence_threshold=args.confidence_threshold,
                            coverage=not args.no_coverage,
                            coverage_samples=args.coverage_samples, workers=args.workers,
-                           max_samples=args.max_samples, path_smoothing=args.path_smoothing,
-                           surface_snap=args.surface_snap)
+                           max_samples=args.max_samples, **planner_like)
     categories = _categories(args)
     summaries, samples = score_predictions(pred_dir, args.data, args.split, categories,
                                            options, _progress(args))

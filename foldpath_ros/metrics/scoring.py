@@ -39,7 +39,7 @@ from foldpath_ros.execution.surface_snap import (DEFAULT_MAX_OFFSET, ScannedSurf
 from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
-from foldpath_ros.metrics.predictions import read_prediction
+from foldpath_ros.metrics.predictions import read_prediction, SamplePrediction
 import numpy as np
 
 
@@ -122,7 +122,6 @@ def _confident(prediction, threshold):
 def _snapped(prediction, mesh, index, max_offset):
     """Return ``prediction`` with its paths snapped onto a seeded scan of ``mesh``."""
     from foldpath_ros.data.surface import sample_surface
-    from foldpath_ros.metrics.predictions import SamplePrediction
 
     scan = sample_surface(mesh.vertices, mesh.faces, SCAN_POINTS, np.random.default_rng(index))
     surface = ScannedSurface(scan)
