@@ -12,12 +12,14 @@ import sys
 from foldpath_ros import plan_command
 from foldpath_ros.data import commands as data_commands
 from foldpath_ros.metrics import commands as metrics_commands
+from foldpath_ros.model import commands as model_commands
 from foldpath_ros.train import commands as train_commands
 
 COMMAND_MODULES = (
     data_commands,     # gen-data, show-sample
     train_commands,    # train
     metrics_commands,  # eval, score
+    model_commands,    # model-set
     plan_command,      # plan
 )
 

@@ -93,14 +93,36 @@ def sha256_of(path):
 
 
 def checkpoint_hashes(checkpoint):
-    """Return ``{'checkpoint_sha256': weights hash, 'config_sha256': JSON config hash}``."""
-    from foldpath_ros.model.checkpoint import checkpoint_paths
+    """
+    Return ``{'checkpoint_sha256': weights hash, 'config_sha256': JSON config hash}``.
 
+    For a model set (``X.set.json``) the first hashes its members' weights (their hashes, in
+    the set's order, one per line) and the second the set's JSON and its members' configs.
+    """
+    from foldpath_ros.model.checkpoint import checkpoint_paths
+    from foldpath_ros.model.model_set import is_model_set
+
+    if is_model_set(checkpoint):
+        document = json.loads(Path(checkpoint).read_text())
+        members = [document['general']] + list(document['specialists'].values())
+        pairs = [checkpoint_paths(Path(checkpoint).parent / member) for member in members]
+        weights = [sha256_of(pair[0]) for pair in pairs]
+        configs = [sha256_of(checkpoint)] + [sha256_of(pair[1]) for pair in pairs]
+        return {'checkpoint_sha256': hashlib.sha256('\n'.join(weights).encode()).hexdigest(),
+                'config_sha256': hashlib.sha256('\n'.join(configs).encode()).hexdigest()}
     weights, config = checkpoint_paths(checkpoint)
     for path in (weights, config):
         if not path.is_file():
             raise FileNotFoundError(f'{path}: checkpoint file not found')
     return {'checkpoint_sha256': sha256_of(weights), 'config_sha256': sha256_of(config)}
+
+
+def planner_metadata(planner):
+    """Return the metadata of every model the planner may run (a set's members too)."""
+    if planner.model_set is None:
+        return [planner.metadata]
+    return [planner.model_set.general.metadata] + [
+        loaded.metadata for loaded in planner.model_set.specialists.values()]
 
 
 def check_not_training_seeds(metadata, regression_parts=REGRESSION_PARTS):
@@ -199,6 +221,7 @@ def measure_part(planner, category, seed, settings=PLANNER_SETTINGS):
         'confidences': [round(float(c), 6) for c in plan.confidences],
         'per_gt_fscore': [round(float(f), 6) for f in per_gt],
         'matched_fscore': float(per_gt.mean()) if len(per_gt) else 0.0,
+        'model': plan.extras['model'],
     }
     return plan, record
 
@@ -232,7 +255,8 @@ def record_floor(checkpoint, margin=DEFAULT_MARGIN, command=None):
     hashes = checkpoint_hashes(checkpoint)
     seed_everything()
     planner = load_planner(checkpoint)
-    check_not_training_seeds(planner.metadata)
+    for metadata in planner_metadata(planner):
+        check_not_training_seeds(metadata)
     settings = planner.resolved()
     samples = []
     for category, seed in REGRESSION_PARTS:

@@ -61,8 +61,9 @@ def main(argv=None):
     parts = {name: box_mesh(size) for name, size in BOXES.items()}
     window = make_part('windows', WINDOW_SEED).mesh
     parts[f'window (seed {WINDOW_SEED})'] = trimesh.Trimesh(window.vertices, window.faces)
-    print('| part | yaw ° | paths | confidences | median to surface (mm) | paths per face |')
-    print('|---|---|---|---|---|---|')
+    print('| part | yaw ° | model | paths | confidences | median to surface (mm) | paths per '
+          'face |')
+    print('|---|---|---|---|---|---|---|')
     for name, mesh in parts.items():
         points = sample_surface(mesh.vertices, mesh.faces, 20000, np.random.default_rng(0))
         for yaw in args.yaws:
@@ -83,8 +84,11 @@ def main(argv=None):
             if name.startswith('box'):
                 faces = ' '.join(f'{k}:{v}' for k, v in faces_painted(plan.paths, rotation)
                                  .items())
-            print(f'| {name} | {yaw:.0f} | {plan.num_paths} | {confidences} | {median} | '
-                  f'{faces} |', flush=True)
+            chosen = plan.extras['model']
+            if plan.extras['category_probabilities']:  # a model set: with its probability
+                chosen += f" ({plan.extras['category_probabilities'].get(chosen, 0.0):.2f})"
+            print(f'| {name} | {yaw:.0f} | {chosen} | {plan.num_paths} | {confidences} | '
+                  f'{median} | {faces} |', flush=True)
     return 0
 
 

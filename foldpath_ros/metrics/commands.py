@@ -55,7 +55,9 @@ def register(subparsers):
                     'predictions in the predictions layout, and score them: PCD, AP_DTW^50, '
                     'AP_DTW, AP_DTW^easy, paint coverage; Markdown + JSON table, figures.')
     source = evaluate.add_mutually_exclusive_group(required=True)
-    source.add_argument('--checkpoint', help='checkpoint (X.safetensors, X.json or stem X)')
+    source.add_argument('--checkpoint', help='checkpoint (X.safetensors, X.json or stem X) or '
+                        'model set (X.set.json: each sample planned by the model its selector '
+                        'chooses)')
     source.add_argument('--method', choices=('retrieval',),
                         help='evaluate a baseline instead of a checkpoint')
     _add_scoring_arguments(evaluate)
@@ -64,6 +66,12 @@ def register(subparsers):
                           help='predictions folder (default: <out>/predictions)')
     evaluate.add_argument('--batch-size', type=int, default=4, help='clouds per forward pass')
     evaluate.add_argument('--device', default='cpu', help="torch device (default 'cpu')")
+    evaluate.add_argument('--category', default='auto',
+                          help="a model set's model: 'auto' (its selector, the default), "
+                          "'general' or a category, as the planner's category setting")
+    evaluate.add_argument('--category-min-probability', type=float, default=None,
+                          help="below it the set's general model plans (default: the "
+                          "planner's category_min_probability)")
     evaluate.set_defaults(func=run_eval)
 
     score = subparsers.add_parser(
@@ -199,7 +207,8 @@ def run_baseline_retrieval(args):
 
 
 def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=None,
-                       batch_size=4, device='cpu', progress=None):
+                       batch_size=4, device='cpu', progress=None, selection=None,
+                       model_category='auto', min_probability=0.8):
     """
     Run a checkpoint on a split and write every query's path in the predictions layout.
 
@@ -207,6 +216,11 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     centred as the checkpoint's ``train_config.centre`` says, mesh-vertex mean by default) at
     ``config.num_points`` points; the paths are sampled at
     ``s = linspace(-1, 1, config.test_waypoints)`` and mapped back to metres.
+
+    ``checkpoint`` may be a model set (``X.set.json``): each sample is then planned by the
+    model its selector chooses (``model_category``, ``min_probability`` as the planner's
+    ``category``, ``category_min_probability``), never by the sample's known category, and
+    ``selection`` (a dict, when given) receives ``{true category: {chosen model: count}}``.
 
     Returns
     -------
@@ -220,8 +234,10 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     from foldpath_ros.data.paintnet_dataset import collate_samples, PaintNetDataset
     from foldpath_ros.metrics.predictions import write_prediction
     from foldpath_ros.model.checkpoint import load_checkpoint
+    from foldpath_ros.model.model_set import is_model_set, load_model_set
 
-    loaded = load_checkpoint(checkpoint, device=device)
+    model_set = load_model_set(checkpoint, device=device) if is_model_set(checkpoint) else None
+    loaded = model_set.general if model_set else load_checkpoint(checkpoint, device=device)
     config = loaded.config
     s = torch.linspace(-1.0, 1.0, config.test_waypoints, device=device)  # (T,)
     # centre the clouds as the model was trained (train.centre in its metadata)
@@ -241,8 +257,14 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
             if canonical:  # run the network in the canonical yaw, as it was trained
                 items = [to_canonical(item) for item in items]
             batch = collate_samples(items)
+            points = batch['points'].to(device)  # (B, P, 3)
             with torch.no_grad():
-                poses, confidences = loaded.model(batch['points'].to(device), s)
+                if model_set is None:
+                    poses, confidences = loaded.model(points, s)
+                else:
+                    poses, confidences = _predict_with_set(
+                        model_set, points, s, category, selection, model_category,
+                        min_probability)
             poses = poses.double().cpu().numpy()  # (B, N, T, 6) normalised
             confidences = confidences.double().cpu().numpy()  # (B, N)
             for b, name in enumerate(batch['name']):
@@ -256,6 +278,23 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     return count
 
 
+def _predict_with_set(model_set, points, s, true_category, selection, model_category,
+                      min_probability):
+    """Run each cloud of ``points`` [B, P, 3] through the set's choice; count the choices."""
+    import torch
+
+    poses, confidences = [], []
+    for b in range(points.shape[0]):
+        choice = model_set.choose(points[b:b + 1], model_category, min_probability)
+        if selection is not None:
+            row = selection.setdefault(true_category, {})
+            row[choice.name] = row.get(choice.name, 0) + 1
+        sample_poses, sample_confidences = choice.model(points[b:b + 1], s)
+        poses.append(sample_poses)
+        confidences.append(sample_confidences)
+    return torch.cat(poses), torch.cat(confidences)
+
+
 def run_eval(args):
     """Run ``foldpath eval``: predict, write the predictions layout, score it."""
     _check_counts(args)
@@ -267,10 +306,29 @@ def run_eval(args):
                                  args.max_samples, progress)
         method, extra = 'retrieval', {'method': 'retrieval'}
     else:
+        from foldpath_ros.model.model_set import is_model_set, SUFFIX
+        from foldpath_ros.planner.settings import PlannerSettings
+
+        settings = PlannerSettings(category=args.category, **(
+            {} if args.category_min_probability is None
+            else {'category_min_probability': args.category_min_probability}))
+        selection = {}
         count = predict_checkpoint(args.checkpoint, args.data, args.split, categories,
                                    pred_dir, args.max_samples, args.batch_size, args.device,
-                                   progress)
-        method, extra = Path(args.checkpoint).stem, {'checkpoint': str(args.checkpoint)}
+                                   progress, selection, settings.category,
+                                   settings.category_min_probability)
+        name = Path(args.checkpoint).name
+        method = name[:-len(SUFFIX)] + '_set' if is_model_set(name) else Path(name).stem
+        extra = {'checkpoint': str(args.checkpoint)}
+        if selection:
+            right = sum(row.get(true, 0) for true, row in selection.items())
+            extra.update(model_category=settings.category,
+                         category_min_probability=settings.category_min_probability,
+                         model_choices=selection,
+                         category_accuracy=right / sum(sum(row.values())
+                                                       for row in selection.values()))
+            print(f'model choices (true category: chosen model counts): {selection}; '
+                  f'right {extra["category_accuracy"]:.3f}')
     print(f'wrote predictions for {count} samples to {pred_dir}')
     args.categories = categories
     return _score_and_report(args, pred_dir, method, extra)

@@ -13,10 +13,12 @@ No ROS: the node (``foldpath_ros.ros.node``) and ``foldpath plan`` are thin call
 """
 from foldpath_ros.planner.core import (cloud_extent, PlanCancelled, PlanInputError, Planner,
                                        PreparedCloud)
-from foldpath_ros.planner.model_files import SHIPPED_MODEL, shipped_model_path
+from foldpath_ros.planner.model_files import (SHIPPED_MODEL, shipped_model_path,
+                                              SHIPPED_MODEL_SET)
 from foldpath_ros.planner.plan import format_table, Plan, plan_table
 from foldpath_ros.planner.settings import PLANNER_CONTROL_PERIOD, PlannerSettings
 
 __all__ = ['PLANNER_CONTROL_PERIOD', 'Plan', 'PlanCancelled', 'PlanInputError', 'Planner',
-           'PlannerSettings', 'PreparedCloud', 'SHIPPED_MODEL', 'cloud_extent', 'format_table',
+           'PlannerSettings', 'PreparedCloud', 'SHIPPED_MODEL', 'SHIPPED_MODEL_SET',
+           'cloud_extent', 'format_table',
            'plan_table', 'shipped_model_path']

@@ -12,7 +12,10 @@ The planner core: a point cloud in metres in, ordered and retimed spray paths ou
    (DESIGN §3: ``normalised = (x - centre) / scale``; directions unchanged).
 3. farthest-point-sample ``input_points`` points (the model package's FPS).
 4. run the network at ``num_waypoints`` values of ``s`` equispaced in [-1, 1], skipping the
-   path head for queries under ``confidence_threshold``.
+   path head for queries under ``confidence_threshold``. A model set (``X.set.json``,
+   :mod:`foldpath_ros.model.model_set`) first chooses which of its models runs: the
+   specialist of the category its selector reads from the cloud, or the general model when
+   the selector is unsure (``category``, ``category_min_probability``).
 5. keep paths with confidence >= threshold, at most ``max_paths``, highest confidence first.
 6. map them back to metres in the cloud's frame, move each deposition point along its spray
    direction onto the cloud's surface (``surface_snap`` m at most) and low-pass filter each
@@ -96,10 +99,16 @@ class Planner:
     """
 
     def __init__(self, model, config, normalization_scale, *, device='cpu', categories=(),
-                 metadata=None, settings=None, source=None):
-        """Wrap an eval-mode ``FoldPath`` ``model`` with its ``config`` and scale (m)."""
+                 metadata=None, settings=None, source=None, model_set=None):
+        """
+        Wrap an eval-mode ``FoldPath`` ``model`` with its ``config`` and scale (m).
+
+        ``model_set`` (a loaded :class:`~foldpath_ros.model.model_set.ModelSet` whose general
+        model is ``model``) makes each plan choose among its models.
+        """
         check('normalization_scale', normalization_scale, SCALE)
         self.model = model
+        self.model_set = model_set
         self.config = config
         self.normalization_scale = float(normalization_scale)
         self.device = device
@@ -117,13 +126,15 @@ class Planner:
         """
         Load ``path`` (``X.safetensors`` with ``X.json`` beside it) onto ``device``.
 
-        ``device`` is ``'cpu'``, ``'cuda'`` (or ``'cuda:N'``) or ``'auto'`` (CUDA when
-        available). Raises ``checkpoint.CheckpointError`` / ``FileNotFoundError`` naming the
-        path, ``ValueError`` for an unknown or unavailable device.
+        ``path`` may instead be a model set, ``X.set.json``. ``device`` is ``'cpu'``,
+        ``'cuda'`` (or ``'cuda:N'``) or ``'auto'`` (CUDA when available). Raises
+        ``checkpoint.CheckpointError`` / ``FileNotFoundError`` naming the path, ``ValueError``
+        for an unknown or unavailable device.
         """
         import torch
 
         from foldpath_ros.model.checkpoint import load_checkpoint
+        from foldpath_ros.model.model_set import is_model_set, load_model_set
 
         if device == 'auto':
             device = 'cuda' if torch.cuda.is_available() else 'cpu'
@@ -131,11 +142,28 @@ class Planner:
             raise ValueError(f"device must be 'cpu', 'cuda' or 'auto', got {device!r}")
         if device.startswith('cuda') and not torch.cuda.is_available():
             raise ValueError(f'device {device!r} requested but CUDA is not available')
-        check_model_files(path)
-        loaded = load_checkpoint(path, device=device)
+        if is_model_set(path):
+            model_set = load_model_set(path, device=device)
+            loaded = model_set.general
+        else:
+            check_model_files(path)
+            model_set, loaded = None, load_checkpoint(path, device=device)
         return cls(loaded.model, loaded.config, loaded.normalization_scale, device=device,
                    categories=loaded.categories, metadata=loaded.metadata, settings=settings,
-                   source=str(path))
+                   source=str(path), model_set=model_set)
+
+    def choose_model(self, sampled, settings):
+        """
+        Return the :class:`~foldpath_ros.model.model_set.Choice` for network-frame ``sampled``.
+
+        ``sampled`` is the ``[1, P, 3]`` input; a single checkpoint is always the choice.
+        """
+        from foldpath_ros.model.model_set import Choice, GENERAL
+
+        if self.model_set is None:
+            return Choice(GENERAL, self.model, None, 'single checkpoint')
+        return self.model_set.choose(sampled, settings.category,
+                                     settings.category_min_probability)
 
     def resolved(self, settings=None):
         """Return ``settings`` (default: this planner's) with None sizes set from the model."""
@@ -217,6 +245,36 @@ class Planner:
         return (f'part size {extent:.3g} m (largest distance from its centroid) is {ratio:.3g}x '
                 f"the model's training scale {self.normalization_scale:.3g} m{hint}")
 
+    def network_input(self, cloud, settings=None, clock=None):
+        """
+        Return ``(cloud, frame, sampled)``: the network's input for finite ``cloud`` (M, 3) m.
+
+        ``cloud`` comes back thinned to ``max_fps_input`` points when it had more; ``frame`` is
+        its :class:`NetworkFrame`; ``sampled`` the ``[1, P, 3]`` tensor of its
+        ``input_points`` farthest points in that frame, on the planner's device. ``clock``
+        (the plan's stage clock) gets its ``normalise`` and ``fps`` laps.
+        """
+        import torch
+
+        from foldpath_ros.model.pointnet2 import farthest_point_sample
+
+        settings = self.resolved(settings)
+        if len(cloud) > settings.max_fps_input:
+            generator = np.random.default_rng(len(cloud))
+            keep = np.sort(generator.choice(len(cloud), settings.max_fps_input, replace=False))
+            cloud = cloud[keep]
+        frame = NetworkFrame.of_cloud(cloud, self.normalization_scale, self.canonical_pose)
+        normalised = frame.to_network(cloud)  # (M, 3) network frame
+        if clock is not None:
+            clock.lap('normalise')
+        with torch.inference_mode():
+            cloud_t = torch.from_numpy(normalised).unsqueeze(0)  # (1, M, 3)
+            picked = farthest_point_sample(cloud_t, settings.input_points)  # (1, P)
+            sampled = cloud_t[0, picked[0]].unsqueeze(0).to(self.device)  # (1, P, 3)
+        if clock is not None:
+            clock.lap('fps')
+        return cloud, frame, sampled
+
     def plan(self, points, settings=None, decode_ms=0.0, plan_id=None, cancelled=None):
         """
         Plan spray paths for ``points`` ``(M, 3)`` metres; return a :class:`Plan`.
@@ -232,7 +290,6 @@ class Planner:
 
         from foldpath_ros.execution import estimate_cell_time, order_and_retime
         from foldpath_ros.execution import suppress_duplicates
-        from foldpath_ros.model.pointnet2 import farthest_point_sample
 
         settings = self.resolved(settings)
         workers = settings.workers()
@@ -244,21 +301,11 @@ class Planner:
         size_warning = self.size_warning(points, settings)
         clock.lap('decode')
 
-        if len(cloud) > settings.max_fps_input:
-            generator = np.random.default_rng(len(cloud))
-            keep = np.sort(generator.choice(len(cloud), settings.max_fps_input, replace=False))
-            cloud = cloud[keep]
-        frame = NetworkFrame.of_cloud(cloud, self.normalization_scale, self.canonical_pose)
-        normalised = frame.to_network(cloud)  # (M, 3) network frame
-        clock.lap('normalise')
-
+        cloud, frame, sampled = self.network_input(cloud, settings, clock)
         with torch.inference_mode():
-            cloud_t = torch.from_numpy(normalised).unsqueeze(0)  # (1, M, 3)
-            picked = farthest_point_sample(cloud_t, settings.input_points)  # (1, P)
-            sampled = cloud_t[0, picked[0]].unsqueeze(0).to(self.device)  # (1, P, 3)
-            clock.lap('fps')
             s = torch.linspace(-1.0, 1.0, settings.num_waypoints, device=self.device)  # (T,)
-            poses, confidences = self.model.predict(
+            choice = self.choose_model(sampled, settings)
+            poses, confidences = choice.model.predict(
                 sampled, s, confidence_threshold=settings.confidence_threshold)
             poses = poses[0].float().cpu().numpy()  # (N, T, 6)
             confidences = confidences[0].float().cpu().numpy()  # (N,)
@@ -318,5 +365,7 @@ class Planner:
                         split_paths=[{'query': int(keep[index]), 'pieces': pieces}
                                      for index, pieces in result.split],
                         size_warning=size_warning,
-                        canonical_yaw_deg=math.degrees(frame.yaw)),
+                        canonical_yaw_deg=math.degrees(frame.yaw),
+                        model=choice.name, model_choice=choice.reason,
+                        category_probabilities=choice.probabilities),
         )

@@ -10,6 +10,8 @@ from pathlib import Path
 
 #: File name of the model shipped in ``models/`` (installed to ``share/foldpath_ros/models``).
 SHIPPED_MODEL = 'foldpath_small.safetensors'
+#: The shipped model set (per-category models and their selector), preferred when present.
+SHIPPED_MODEL_SET = 'foldpath_small.set.json'
 #: Model file formats people try that are not a foldpath_ros checkpoint.
 FOREIGN_MODEL_SUFFIXES = ('.pt', '.pth', '.ckpt', '.bin', '.onnx', '.pkl', '.pickle', '.h5',
                           '.tar', '.zip', '.npz')
@@ -25,19 +27,20 @@ def model_folders():
     return folders
 
 
-def shipped_model_path(first=()):
+def shipped_model_path(first=(), names=(SHIPPED_MODEL_SET, SHIPPED_MODEL)):
     """
-    Return the path of the shipped model.
+    Return the path of the shipped model: its model set when there is one, else the model.
 
     ``first`` (folders) are searched before :func:`model_folders`; the first folder holding
-    the model wins, else the path in the first candidate folder is returned (so the error
-    names where it was expected).
+    one of ``names`` wins (the earlier name first), else the path of the last name in the
+    first candidate folder is returned (so the error names where it was expected).
     """
     candidates = [Path(folder) for folder in first] + model_folders()
     for folder in candidates:
-        if (folder / SHIPPED_MODEL).is_file():
-            return str(folder / SHIPPED_MODEL)
-    return str(candidates[0] / SHIPPED_MODEL)
+        for name in names:
+            if (folder / name).is_file():
+                return str(folder / name)
+    return str(candidates[0] / names[-1])
 
 
 def check_model_files(path):

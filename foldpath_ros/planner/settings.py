@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, fields
 import math
 
 from foldpath_ros.checks import setting, validate
+from foldpath_ros.data.parts import CATEGORIES
 from foldpath_ros.execution import auto_workers, RetimeLimits
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.surface_snap import DEFAULT_MAX_OFFSET
@@ -45,6 +46,13 @@ class PlannerSettings:
     input_points: int = setting(
         None, "Points the cloud is farthest-point-sampled to (default: the model's training "
         'size)', 1, kind='int')
+    category: str = setting(
+        'auto', "Which model of a model set (X.set.json) plans: 'auto' (its selector reads the "
+        "cloud), 'general' or a category; a single checkpoint plans every part",
+        choices=('auto', 'general') + CATEGORIES)
+    category_min_probability: float = setting(
+        0.8, "With category 'auto', a category's model plans only when the selector gives it "
+        'at least this probability; below it the general model plans', 0.0, 1.0)
     # Speed, acceleration, jerk limits and sample period of the retimed trajectories.
     limits: RetimeLimits = field(default_factory=planner_limits)
     travel_speed: float = setting(

@@ -18,7 +18,8 @@ KEYS = (
     'clouds received', 'clouds dropped (newer arrived)', 'clouds lost in transport',
     'clouds rejected', 'rejected (<kind>)', 'last rejection', 'plans', 'plan failures',
     'last plan id', 'last plan paths', 'last plan dropped paths', 'last plan drop reasons',
-    'last size warning', 'last latency ms', 'last <stage> ms', 'model', 'device')
+    'last size warning', 'last model choice', 'last latency ms', 'last <stage> ms', 'model',
+    'device')
 
 # Longest text value (characters); DiagnosticStatus values are meant for a screen.
 MAX_TEXT = 1000
@@ -33,6 +34,8 @@ def plan_summary(plan, latency_ms):
     """Return the one-line summary of a plan (log, diagnostics message, ``replan`` answer)."""
     message = (f'plan {plan.plan_id}: {plan.num_paths} paths in {latency_ms:.0f} ms (network '
                f'{plan.timings["network"]:.0f} ms, retime {plan.timings["retime"]:.0f} ms)')
+    if plan.extras.get('category_probabilities') is not None:  # a model set's selector ran
+        message += f"; model {plan.extras['model']} ({plan.extras['model_choice']})"
     split = plan.extras.get('split_paths', [])
     if split:
         message += '; split ' + ', '.join(
@@ -63,6 +66,8 @@ def planner_status(name, level, message, hardware_id, stats, rejections, last_re
             ('last plan dropped paths', len(dropped)),
             ('last plan drop reasons', drop_summary(dropped)[:MAX_TEXT]),
             ('last size warning', plan.extras.get('size_warning') or ''),
+            ('last model choice', f"{plan.extras.get('model', '')}: "
+                                  f"{plan.extras.get('model_choice', '')}"),
             ('last latency ms', f'{plan.extras.get("latency_ms", math.nan):.1f}'),
         ]
         values += [(f'last {stage} ms', f'{plan.timings[stage]:.1f}') for stage in STAGES

@@ -128,8 +128,10 @@ class PlannerNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self._worker = threading.Thread(target=self._work, name='planner-worker', daemon=True)
         self._worker.start()
+        models = self.planner.model_set.names if self.planner.model_set else ()
         self.get_logger().info(
-            f'planner ready: model {self._model_path} on {self.planner.device} '
+            f'planner ready: model {self._model_path}'
+            f'{" (models " + ", ".join(models) + ")" if models else ""} on {self.planner.device} '
             f'({self.planner.config.num_queries} queries, input {self._settings().input_points}'
             f' points); cloud QoS {reliability}; auto_plan '
             f'{self.get_parameter("auto_plan").value}')

@@ -46,7 +46,8 @@ class NodeOptions:
     """The node's own (ROS-only) parameters; validated on construction like the settings."""
 
     model_path: str = setting(
-        '', 'FoldPath checkpoint: X.safetensors with X.json beside it (default: the shipped '
+        '', 'FoldPath checkpoint (X.safetensors with X.json beside it) or model set '
+        '(X.set.json; default: the shipped models/foldpath_small.set.json, else '
         'models/foldpath_small.safetensors)')
     device: str = setting('cpu', 'Inference device')
     max_cloud_points: int = setting(
@@ -99,7 +100,8 @@ LIMIT_PARAMETERS = ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_
                     'max_angular_acceleration', 'control_period')
 #: Parameters that map onto PlannerSettings (``PlannerSettings.replace`` names).
 SETTINGS_PARAMETERS = (
-    'confidence_threshold', 'max_paths', 'num_waypoints', 'input_points') + LIMIT_PARAMETERS + (
+    'category', 'category_min_probability', 'confidence_threshold', 'max_paths',
+    'num_waypoints', 'input_points') + LIMIT_PARAMETERS + (
     'surface_snap', 'path_smoothing', 'retime_workers', 'duplicate_distance',
     'duplicate_overlap', 'retime_path_budget', 'retime_plan_budget', 'relax_retime')
 #: The node's own parameters (NodeOptions fields).
@@ -108,8 +110,9 @@ OPTION_PARAMETERS = tuple(rules(NodeOptions))
 READ_ONLY = ('model_path', 'device', 'input_points', 'max_cloud_points', 'cloud_reliability')
 #: Parameter order in ``--help`` and the descriptors.
 ORDER = ('model_path', 'device', 'input_points', 'max_cloud_points', 'cloud_reliability',
-         'confidence_threshold', 'max_paths', 'num_waypoints', 'auto_plan', 'frame_id',
-         'nozzle_axis', 'tcp_standoff') + LIMIT_PARAMETERS + (
+         'category', 'category_min_probability', 'confidence_threshold', 'max_paths',
+         'num_waypoints', 'auto_plan', 'frame_id', 'nozzle_axis',
+         'tcp_standoff') + LIMIT_PARAMETERS + (
          'surface_snap', 'path_smoothing', 'duplicate_distance', 'duplicate_overlap',
          'retime_path_budget', 'retime_plan_budget', 'relax_retime', 'retime_workers',
          'replan_timeout')

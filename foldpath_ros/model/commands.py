@@ -1,0 +1,112 @@
+"""
+The ``model-set`` subcommand of ``foldpath``: bundle per-category models with their selector.
+
+``foldpath model-set --general G.safetensors --specialist cuboids=C.safetensors ...
+--data DIR --out X.set.json`` fits a :class:`~.selector.CategorySelector` on the general
+model's encoder features of the data set's training parts (each category's folder is its
+label; ``--draws`` clouds per part, each a fresh surface sample) and writes the model set
+(:mod:`.model_set`). Its accuracy on the test split is ``foldpath eval --checkpoint
+X.set.json``'s ``category_accuracy``.
+"""
+
+
+def register(subparsers):
+    """Add the ``model-set`` parser."""
+    bundle = subparsers.add_parser(
+        'model-set', help='bundle per-category checkpoints and a fitted category selector',
+        description="Fit a category selector on the general checkpoint's encoder features "
+                    "of a data set's training parts and write a model set (X.set.json) the "
+                    'planner, the node and foldpath eval load like a checkpoint.')
+    bundle.add_argument('--general', required=True,
+                        help='checkpoint trained on every category (its encoder feeds the '
+                        'selector; it plans parts the selector is unsure of)')
+    bundle.add_argument('--specialist', action='append', required=True, metavar='CAT=CKPT',
+                        help='a category and its checkpoint; repeat for each category')
+    bundle.add_argument('--data', required=True, help='PaintNet-format data set folder')
+    bundle.add_argument('--split', default='train', choices=('train', 'test'),
+                        help='split the selector is fitted on (default train)')
+    bundle.add_argument('--max-samples', type=int, default=200,
+                        help='at most K parts per category (default 200)')
+    bundle.add_argument('--draws', type=int, default=2,
+                        help='surface samples (clouds) per part (default 2)')
+    bundle.add_argument('--out', required=True, help='model set to write (X.set.json); the '
+                        'checkpoints must lie in its folder or below')
+    bundle.set_defaults(func=run_model_set)
+
+
+def _specialists(items):
+    specialists = {}
+    for item in items:
+        category, separator, path = item.partition('=')
+        if not separator or not category or not path:
+            raise ValueError(f'--specialist {item!r}: expected CATEGORY=CHECKPOINT')
+        if category in specialists:
+            raise ValueError(f'--specialist: {category} given twice')
+        specialists[category] = path
+    if len(specialists) < 2:
+        raise ValueError('a model set needs specialists for two or more categories')
+    return specialists
+
+
+def selector_features(loaded, data, split, categories, max_samples, draws, batch_size=16):
+    """
+    Return ``(features (S, 2C), labels (S,))`` of a split's parts for the selector.
+
+    Each part's cloud is prepared as ``foldpath eval`` prepares it for ``loaded`` (its scale,
+    centring and canonical yaw), ``draws`` times with fresh surface samples.
+    """
+    import numpy as np
+    import torch
+
+    from foldpath_ros.data.canonical import to_canonical
+    from foldpath_ros.data.paintnet_dataset import collate_samples, PaintNetDataset
+
+    from .selector import encoder_features
+
+    train_config = loaded.metadata.get('train_config') or {}
+    canonical = bool(train_config.get('canonical_pose', False))
+    features, labels = [], []
+    for label, category in enumerate(categories):
+        dataset = PaintNetDataset(data, [category], split=split,
+                                  num_points=loaded.config.num_points,
+                                  resample_each_epoch=True,
+                                  scale=loaded.normalization_scale,
+                                  centre=train_config.get('centre', 'vertices'))
+        indices = list(range(len(dataset)))[:max_samples]
+        for draw in range(draws):
+            dataset.set_epoch(draw)
+            for start in range(0, len(indices), batch_size):
+                items = [dataset[i] for i in indices[start:start + batch_size]]
+                if canonical:
+                    items = [to_canonical(item) for item in items]
+                points = collate_samples(items)['points']  # (B, P, 3)
+                with torch.no_grad():
+                    features.append(encoder_features(loaded.model, points).double().numpy())
+                labels += [label] * len(items)
+    return np.concatenate(features), np.asarray(labels)
+
+
+def run_model_set(args):
+    """Run ``foldpath model-set``; returns the exit status."""
+    from foldpath_ros.model.checkpoint import load_checkpoint
+
+    from .model_set import is_model_set, save_model_set, SUFFIX
+    from .selector import fit_selector
+
+    if not is_model_set(args.out):
+        raise ValueError(f'--out {args.out}: a model set file name ends with {SUFFIX}')
+    if args.max_samples < 1 or args.draws < 1:
+        raise ValueError('--max-samples and --draws must be at least 1')
+    specialists = _specialists(args.specialist)
+    general = load_checkpoint(args.general)
+    categories = list(specialists)
+    features, labels = selector_features(general, args.data, args.split, categories,
+                                         args.max_samples, args.draws)
+    selector = fit_selector(features, labels, categories)
+    metadata = {'selector_data': str(args.data), 'selector_split': args.split,
+                'selector_max_samples': args.max_samples, 'selector_draws': args.draws}
+    path = save_model_set(args.out, args.general, specialists, selector, metadata)
+    print(f'selector fitted on {len(labels)} clouds ({selector.fit["samples"]}): accuracy '
+          f'{selector.fit["accuracy"]:.3f} on them')
+    print(f'wrote {path}')
+    return 0
