@@ -18,7 +18,8 @@ sampling) from four clouds of the part, and asks the set's selector (planner def
 
 It prints, per category and cloud, how often the category's own model planned, how often the
 general model did (the selector unsure) and the mean probability the selector gave the true
-category. No plan is retimed, so it takes a minute or two.
+category, then every cloud handed to another category's model. No plan is retimed, so it
+takes a minute or two.
 """
 import argparse
 import math
@@ -70,6 +71,7 @@ def main(argv=None):
     print('| category | parts | ' + ' | '.join(CLOUDS) + ' |')
     print('|---|---|' + '---|' * len(CLOUDS))
     totals = {name: [0, 0] for name in CLOUDS}
+    wrong = []
     for category in planner.model_set.selector.categories:
         names = read_split(args.data, category, 'test')[:args.max_samples]
         counts = {name: [0, 0, 0.0] for name in CLOUDS}
@@ -81,6 +83,8 @@ def main(argv=None):
                 counts[name][0] += choice.name == category
                 counts[name][1] += choice.name == 'general'
                 counts[name][2] += choice.probabilities[category]
+                if choice.name not in (category, 'general'):
+                    wrong.append(f'{category}/{part} ({name}): {choice.reason}')
         cells = []
         for name in CLOUDS:
             own, general, probability = counts[name]
@@ -90,6 +94,7 @@ def main(argv=None):
         print(f'| {category} | {len(names)} | ' + ' | '.join(cells) + ' |', flush=True)
     rates = [f'{100.0 * own / count:.1f} % own' for own, count in totals.values()]
     print('| all | | ' + ' | '.join(rates) + ' |')
+    print('another category chosen: ' + ('; '.join(wrong) or 'never'))
     return 0
 
 

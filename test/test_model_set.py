@@ -193,9 +193,9 @@ def test_model_set_and_eval_commands_end_to_end(tmp_path):
     assert main(['model-set', '--general', str(tmp_path / 'general.safetensors'),
                  '--specialist', f'cuboids={tmp_path / "cuboids.safetensors"}',
                  '--specialist', f'windows={tmp_path / "windows.safetensors"}',
-                 '--data', str(data), '--out', str(out)]) == 0
+                 '--data', str(data), '--scan-draws', '1', '--out', str(out)]) == 0
     fit = json.loads(out.read_text())['selector']['fit']
-    assert sum(fit['samples'].values()) == 2 * 2 * 4  # 2 categories x 2 draws x 4 train parts
+    assert sum(fit['samples'].values()) == 2 * 3 * 4  # 2 categories x 3 clouds x 4 train parts
     report = tmp_path / 'report'
     assert main(['eval', '--checkpoint', str(out), '--data', str(data), '--no-coverage',
                  '--no-figures', '--no-progress', '--out', str(report)]) == 0

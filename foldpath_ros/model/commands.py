@@ -4,9 +4,13 @@ The ``model-set`` subcommand of ``foldpath``: bundle per-category models with th
 ``foldpath model-set --general G.safetensors --specialist cuboids=C.safetensors ...
 --data DIR --out X.set.json`` fits a :class:`~.selector.CategorySelector` on the general
 model's encoder features of the data set's training parts (each category's folder is its
-label; ``--draws`` clouds per part, each a fresh surface sample) and writes the model set
-(:mod:`.model_set`). Its accuracy on the test split is ``foldpath eval --checkpoint
-X.set.json``'s ``category_accuracy``.
+label) and writes the model set (:mod:`.model_set`). Each part gives ``--draws`` clouds
+prepared as ``foldpath eval`` prepares them (a fresh surface sample each) and ``--scan-draws``
+clouds as a scanner gives them to the node (:func:`scan_clouds`: 20,000 surface points, up
+to 3 mm of noise, half of them only the faces one camera sees, turned by a random yaw),
+prepared by the planner's own :meth:`~foldpath_ros.planner.Planner.network_input`. Its
+accuracy on the test split is ``foldpath eval --checkpoint X.set.json``'s
+``category_accuracy``; on scanner-like test clouds, ``scripts/selector_check.py``.
 """
 
 
@@ -28,7 +32,10 @@ def register(subparsers):
     bundle.add_argument('--max-samples', type=int, default=200,
                         help='at most K parts per category (default 200)')
     bundle.add_argument('--draws', type=int, default=2,
-                        help='surface samples (clouds) per part (default 2)')
+                        help="clouds per part prepared as foldpath eval's (default 2)")
+    bundle.add_argument('--scan-draws', type=int, default=2,
+                        help='scanner-like clouds per part (noise, partial views, any yaw) '
+                        "prepared as the planner's (default 2)")
     bundle.add_argument('--out', required=True, help='model set to write (X.set.json); the '
                         'checkpoints must lie in its folder or below')
     bundle.set_defaults(func=run_model_set)
@@ -48,23 +55,68 @@ def _specialists(items):
     return specialists
 
 
-def selector_features(loaded, data, split, categories, max_samples, draws, batch_size=16):
+#: Points of a scanner-like cloud, its largest noise (m) and the camera elevations (degrees).
+SCAN_POINTS = 20000
+SCAN_NOISE_M = 0.003
+VIEW_ELEVATIONS_DEG = (15.0, 65.0)
+
+
+def scan_clouds(mesh, count, rng):
+    """
+    Return ``count`` scanner-like clouds ``(M, 3)`` (metres) of a trimesh ``mesh``.
+
+    Each: :data:`SCAN_POINTS` points uniform on the surface, Gaussian noise of a standard
+    deviation uniform in [0, :data:`SCAN_NOISE_M`], every other one only the points on faces
+    turned towards a camera at a random azimuth and elevation (a partial view, no occlusion),
+    turned about the vertical by a random yaw.
+    """
+    import math
+
+    import numpy as np
+    import trimesh
+
+    from foldpath_ros.data.canonical import rotation_z
+
+    clouds = []
+    for index in range(count):
+        points, faces = trimesh.sample.sample_surface(mesh, SCAN_POINTS,
+                                                      seed=int(rng.integers(2**31)))
+        points = points + rng.normal(scale=rng.uniform(0.0, SCAN_NOISE_M), size=points.shape)
+        if index % 2:
+            azimuth = rng.uniform(0.0, 2.0 * math.pi)
+            elevation = math.radians(rng.uniform(*VIEW_ELEVATIONS_DEG))
+            view = np.array([math.cos(azimuth) * math.cos(elevation),
+                             math.sin(azimuth) * math.cos(elevation), math.sin(elevation)])
+            facing = mesh.face_normals[faces] @ view > 0.0
+            if facing.sum() >= SCAN_POINTS // 10:
+                points = points[facing]
+        clouds.append(points @ rotation_z(rng.uniform(0.0, 2.0 * math.pi)).T)
+    return clouds
+
+
+def selector_features(loaded, data, split, categories, max_samples, draws, scan_draws=0,
+                      batch_size=16, seed=0):
     """
     Return ``(features (S, 2C), labels (S,))`` of a split's parts for the selector.
 
     Each part's cloud is prepared as ``foldpath eval`` prepares it for ``loaded`` (its scale,
-    centring and canonical yaw), ``draws`` times with fresh surface samples.
+    centring and canonical yaw), ``draws`` times with fresh surface samples; and
+    ``scan_draws`` :func:`scan_clouds` of it are prepared as the planner prepares a scan.
     """
     import numpy as np
     import torch
 
     from foldpath_ros.data.canonical import to_canonical
     from foldpath_ros.data.paintnet_dataset import collate_samples, PaintNetDataset
+    from foldpath_ros.planner import Planner
 
     from .selector import encoder_features
 
     train_config = loaded.metadata.get('train_config') or {}
     canonical = bool(train_config.get('canonical_pose', False))
+    planner = Planner(loaded.model, loaded.config, loaded.normalization_scale,
+                      metadata=loaded.metadata)
+    rng = np.random.default_rng(seed)
     features, labels = [], []
     for label, category in enumerate(categories):
         dataset = PaintNetDataset(data, [category], split=split,
@@ -83,6 +135,12 @@ def selector_features(loaded, data, split, categories, max_samples, draws, batch
                 with torch.no_grad():
                     features.append(encoder_features(loaded.model, points).double().numpy())
                 labels += [label] * len(items)
+        for index in indices if scan_draws else ():
+            mesh = dataset.sample(index).mesh
+            for cloud in scan_clouds(mesh, scan_draws, rng):
+                _, _, sampled = planner.network_input(cloud)
+                features.append(encoder_features(loaded.model, sampled).double().numpy())
+                labels.append(label)
     return np.concatenate(features), np.asarray(labels)
 
 
@@ -95,16 +153,19 @@ def run_model_set(args):
 
     if not is_model_set(args.out):
         raise ValueError(f'--out {args.out}: a model set file name ends with {SUFFIX}')
-    if args.max_samples < 1 or args.draws < 1:
-        raise ValueError('--max-samples and --draws must be at least 1')
+    if args.max_samples < 1 or args.draws < 0 or args.scan_draws < 0 or not (
+            args.draws + args.scan_draws):
+        raise ValueError('--max-samples must be at least 1, --draws and --scan-draws at least '
+                         '0 and one of them positive')
     specialists = _specialists(args.specialist)
     general = load_checkpoint(args.general)
     categories = list(specialists)
     features, labels = selector_features(general, args.data, args.split, categories,
-                                         args.max_samples, args.draws)
+                                         args.max_samples, args.draws, args.scan_draws)
     selector = fit_selector(features, labels, categories)
     metadata = {'selector_data': str(args.data), 'selector_split': args.split,
-                'selector_max_samples': args.max_samples, 'selector_draws': args.draws}
+                'selector_max_samples': args.max_samples, 'selector_draws': args.draws,
+                'selector_scan_draws': args.scan_draws}
     path = save_model_set(args.out, args.general, specialists, selector, metadata)
     print(f'selector fitted on {len(labels)} clouds ({selector.fit["samples"]}): accuracy '
           f'{selector.fit["accuracy"]:.3f} on them')
