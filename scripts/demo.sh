@@ -2,7 +2,8 @@
 # The main job, end to end: the planner node on the shipped model and a demo cell (a scanner
 # stand-in) as two processes talking over DDS. Prints the planned paths as a table and writes
 # out/demo/demo_cell.png. Exits non-zero if any step failed.
-#   MODEL=path/to/X.safetensors   another checkpoint (default: models/foldpath_small.safetensors)
+#   MODEL=path/to/X.safetensors   another checkpoint or model set X.set.json (default: the
+#                                 shipped set models/foldpath_small.set.json)
 #   DEMO_ARGS="--category windows --seed 3"   demo cell options (or --mesh part.obj)
 #   DEMO_OUT=folder               where the picture and the planner's log go (default out/demo)
 set -euo pipefail
@@ -11,7 +12,7 @@ bash "$repo/scripts/setup_env.sh"
 # shellcheck source=/dev/null
 . "$repo/scripts/env.sh"
 
-model="${MODEL:-$repo/models/foldpath_small.safetensors}"
+model="${MODEL:-$repo/models/foldpath_small.set.json}"
 out="${DEMO_OUT:-$repo/out/demo}"
 mkdir -p "$out"
 if [ ! -f "$model" ]; then
@@ -56,4 +57,5 @@ if [ "$demo_status" -ne 0 ] || [ "$planner_status" -ne 0 ]; then
     echo "demo: FAILED (demo cell $demo_status, planner $planner_status)" >&2
     exit 1
 fi
+echo "demo: the planner's last plan: $(grep -o 'plan [0-9a-f]\{12\}: .*' "$out/planner.log" | tail -n 1)"
 echo "demo: OK (planner stopped cleanly with SIGINT; picture: $out/demo_cell.png)"

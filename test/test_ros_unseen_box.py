@@ -1,8 +1,9 @@
 """
 Issue 12's acceptance, live: an unseen box, turned, published to the running node (real DDS).
 
-The node runs the shipped model with its default parameters (confidence threshold 0.5,
-surface snap, low-pass, duplicate tests). A 1.0 x 0.6 x 0.5 m box no training part has,
+The node runs its default model, the shipped model set (its selector must hand the box to the
+cuboids model), with its default parameters (confidence threshold 0.5, surface snap, low-pass,
+duplicate tests). A 1.0 x 0.6 x 0.5 m box no training part has,
 standing on the floor and turned by 145 degrees about the vertical, is sampled (20,000
 points) and published as a PointCloud2; the plan must paint each of its five faces with one
 path, and the published deposition points must lie within 1 cm of the surface at the median.
@@ -13,7 +14,7 @@ from pathlib import Path
 
 from foldpath_ros.data.canonical import rotation_z
 from foldpath_ros.data.surface import sample_surface
-from foldpath_ros.planner import SHIPPED_MODEL
+from foldpath_ros.planner import SHIPPED_MODEL_SET
 from foldpath_ros.ros.cloud import encode_cloud
 import numpy as np
 import pytest
@@ -50,7 +51,8 @@ def test_unseen_box_at_145_degrees_gets_one_path_per_face_on_its_surface():
     transform = np.eye(4)
     transform[:3, :3] = rotation
     turned.apply_transform(transform)
-    process = PlannerProcess(REPO / 'models' / SHIPPED_MODEL, {'cloud_reliability': 'reliable'})
+    process = PlannerProcess(REPO / 'models' / SHIPPED_MODEL_SET,
+                             {'cloud_reliability': 'reliable'})
     client = PlannerClient(process)
     try:
         client.wait_ready()
@@ -62,6 +64,7 @@ def test_unseen_box_at_145_degrees_gets_one_path_per_face_on_its_surface():
         client.close()
         code = process.interrupt()
     assert code == 0, process.output()[-2000:]
+    assert 'model cuboids (selector: cuboids at' in process.output(), process.output()[-2000:]
     assert len(plan['paths']) == 5, plan['confidences']
     assert min(plan['confidences']) >= 0.5
     faces = []

@@ -1,16 +1,19 @@
 """
 Regression test of the shipped model on three fixed procedural parts.
 
-Loads ``models/foldpath_small.safetensors`` through the pure planner core, plans the three
-parts of ``scripts/record_quality_floor.py`` (a cuboid, a window and a shelf from the
-gen-data test seeds) and checks the output shapes and the quality floor recorded in
-``models/foldpath_small.floor.json``: a change that breaks the model, the planner or the
-metric cannot land silently, and a new model cannot land with an old floor (the floor file
-names the checkpoint's sha256).
+Loads the shipped general model ``models/foldpath_small.safetensors`` and the shipped model
+set ``models/foldpath_small.set.json`` (the node's default: per-category models and their
+selector) through the pure planner core, plans the three parts of
+``scripts/record_quality_floor.py`` (a cuboid, a window and a shelf from the gen-data test
+seeds) with each, and checks the output shapes and the quality floor recorded beside it
+(``foldpath_small.floor.json``, ``foldpath_small.set.floor.json``): a change that breaks a
+model, the planner or the metric cannot land silently, and a new model cannot land with an old
+floor (the floor file names the checkpoint's sha256).
 
-The model is shipped, so a missing model or floor file FAILS. For development only,
-``FOLDPATH_TEST_MODEL=/path/X.safetensors`` points the test at another checkpoint (its floor
-file is ``X.floor.json`` beside it, written by the record script).
+The models are shipped, so a missing model or floor file FAILS. For development only,
+``FOLDPATH_TEST_MODEL=/path/X.safetensors`` (or ``X.set.json``) points the test at another
+checkpoint instead of both (its floor file is ``X.floor.json`` beside it, written by the
+record script).
 """
 import importlib.util
 import json
@@ -20,12 +23,15 @@ import re
 
 from foldpath_ros.data.normalize import Normalization
 from foldpath_ros.data.sampling import resample_path
-from foldpath_ros.planner import SHIPPED_MODEL
+from foldpath_ros.model.checkpoint import checkpoint_paths
+from foldpath_ros.model.model_set import is_model_set
+from foldpath_ros.planner import SHIPPED_MODEL, SHIPPED_MODEL_SET
 import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_PATH = REPO / 'models' / SHIPPED_MODEL
+SHIPPED_SET = REPO / 'models' / SHIPPED_MODEL_SET
 MODEL_ENV = 'FOLDPATH_TEST_MODEL'
 RECORD_SCRIPT = REPO / 'scripts' / 'record_quality_floor.py'
 
@@ -41,10 +47,10 @@ recorder = _load_recorder()
 PART_IDS = [f'{category}-{seed}' for category, seed in recorder.REGRESSION_PARTS]
 
 
-def model_path():
-    """Return the checkpoint under test: the shipped one unless ``FOLDPATH_TEST_MODEL``."""
+def model_paths():
+    """Return the checkpoints under test: the shipped two unless ``FOLDPATH_TEST_MODEL``."""
     override = os.environ.get(MODEL_ENV)
-    return Path(override) if override else SHIPPED_PATH
+    return [Path(override)] if override else [SHIPPED_PATH, SHIPPED_SET]
 
 
 def _record_command(path):
@@ -52,11 +58,11 @@ def _record_command(path):
             f'--out {recorder.floor_path_for(path)}')
 
 
-@pytest.fixture(scope='module')
-def model_file():
+@pytest.fixture(scope='module', params=model_paths(), ids=lambda path: path.name)
+def model_file(request):
     """Return the checkpoint path; fail (not skip) when the shipped model is missing."""
-    path = model_path()
-    config = path.with_suffix('.json')
+    path = request.param
+    config = path if is_model_set(path) else checkpoint_paths(path)[1]
     if not path.is_file() or not config.is_file():
         pytest.fail(f'{path} (+ {config.name}) not found: the shipped model must be in '
                     f'models/ (train it per issue 8 and commit it with its floor file; '
@@ -105,11 +111,14 @@ def _sample_record(floor_document, category, seed):
 
 
 def test_default_model_is_the_shipped_one():
-    """Without the development override the test loads models/foldpath_small.safetensors."""
+    """Without the development override the test loads the shipped model and model set."""
     assert SHIPPED_PATH == REPO / 'models' / 'foldpath_small.safetensors'
+    assert SHIPPED_SET == REPO / 'models' / 'foldpath_small.set.json'
     if MODEL_ENV not in os.environ:
-        assert model_path() == SHIPPED_PATH
+        assert model_paths() == [SHIPPED_PATH, SHIPPED_SET]
     assert recorder.floor_path_for(SHIPPED_PATH) == REPO / 'models' / 'foldpath_small.floor.json'
+    assert recorder.floor_path_for(SHIPPED_SET) == (
+        REPO / 'models' / 'foldpath_small.set.floor.json')
 
 
 def test_floor_file_belongs_to_this_checkpoint(model_file, floor_document):
@@ -120,7 +129,7 @@ def test_floor_file_belongs_to_this_checkpoint(model_file, floor_document):
     assert floor_document.get('checkpoint_sha256') == hashes['checkpoint_sha256'], (
         f'the floor file was recorded for another {model_file.name}; re-record: `{command}`')
     assert floor_document.get('config_sha256') == hashes['config_sha256'], (
-        f'the floor file was recorded for another {model_file.with_suffix(".json").name}; '
+        f'the floor file was recorded for other configs of {model_file.name}; '
         f're-record: `{command}`')
     assert [tuple(part) for part in floor_document['parts']] == \
         list(recorder.REGRESSION_PARTS)
@@ -136,12 +145,13 @@ def test_floor_file_belongs_to_this_checkpoint(model_file, floor_document):
 
 
 def test_regression_seeds_are_not_training_seeds(planner):
-    """The checkpoint's recorded training seed ranges exclude the three parts."""
-    recorder.check_not_training_seeds(planner.metadata)
+    """The recorded training seed ranges of every model (a set's members) exclude the parts."""
+    for metadata in recorder.planner_metadata(planner):
+        recorder.check_not_training_seeds(metadata)
 
 
-def _independent_confidences(planner, cloud, input_points):
-    """Re-run normalise + FPS + the confidence head by hand: ``(centre (3,), conf (N,))``."""
+def _independent_confidences(planner, cloud, input_points, model):
+    """Re-run normalise + FPS + ``model``'s confidence head by hand: ``(centre, conf (N,))``."""
     import torch
 
     from foldpath_ros.model.pointnet2 import farthest_point_sample
@@ -152,7 +162,6 @@ def _independent_confidences(planner, cloud, input_points):
         points = torch.from_numpy(normalised).unsqueeze(0)  # (1, M, 3)
         picked = farthest_point_sample(points, input_points)  # (1, P)
         sampled = points[0, picked[0]].unsqueeze(0)  # (1, P, 3)
-        model = planner.model
         confidences = model.confidence_head(model.prototypes(sampled)).sigmoid()  # (1, N)
     return centre, confidences[0].double().numpy()
 
@@ -179,7 +188,13 @@ def test_plan_shapes_and_selection(planner, measurements, category, seed):
     # Selection policy: the kept queries are the confident ones, most confident first, at
     # most max_paths, less those no trajectory fits; confidences are the network's.
     _, cloud, _ = recorder.regression_sample(category, seed)
-    centre, network = _independent_confidences(planner, cloud, settings.input_points)
+    if planner.model_set is not None:  # the set's selector names each part's own category
+        assert plan.extras['model'] == record['model'] == category, plan.extras['model_choice']
+        model = planner.model_set.model(category)
+    else:
+        assert plan.extras['model'] == record['model'] == 'general'
+        model = planner.model
+    centre, network = _independent_confidences(planner, cloud, settings.input_points, model)
     np.testing.assert_allclose(plan.centre, centre, rtol=0, atol=1e-9)
     confident = np.flatnonzero(network >= settings.confidence_threshold)
     expected = confident[np.argsort(-network[confident], kind='stable')][:settings.max_paths]
@@ -210,6 +225,7 @@ def test_quality_at_least_recorded_floor(measurements, floor_document, category,
     _, record = measurements[(category, seed)]
     recorded = _sample_record(floor_document, category, seed)
     assert record['gt_paths'] == recorded['gt_paths']
+    assert record['model'] == recorded['model'], 'another model of the set planned this part'
     assert record['matched_fscore'] >= recorded['floor'], (
         f"{record['name']}: matched F-score {record['matched_fscore']:.4f} fell below its "
         f"floor {recorded['floor']:.4f} (recorded {recorded['matched_fscore']:.4f}, "
