@@ -37,6 +37,24 @@ def doc_section(name, heading):
     return section[:section.index('\n## ', 4)]
 
 
+def spin_until_shutdown(executor, context):
+    """
+    Spin ``executor`` until ``context`` is shut down (a client's ``close``).
+
+    The shutdown can land while the executor builds its wait set, which raises ``RCLError``
+    (context not valid) rather than ``ExternalShutdownException``: both end the spin then.
+    """
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        executor.spin()
+    except ExternalShutdownException:
+        pass
+    except Exception:  # noqa: B902 - RCLError from a wait set built during the shutdown
+        if context.ok():
+            raise
+
+
 class PlannerProcess:
     """A planner node in a child process, in its own namespace."""
 
@@ -141,12 +159,7 @@ class PlannerClient:
         self._spinner.start()
 
     def _spin(self):
-        from rclpy.executors import ExternalShutdownException
-
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
+        spin_until_shutdown(self.executor, self.context)
 
     def _subscribe(self, kind, name, qos, absolute=False):
         topic = name if absolute else self.planner.topic(name)
@@ -347,12 +360,7 @@ class ReplanCaller:
         assert self.client.wait_for_service(timeout_sec=30.0), 'no replan service'
 
     def _spin(self):
-        from rclpy.executors import ExternalShutdownException
-
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
+        spin_until_shutdown(self.executor, self.context)
 
     def call(self, timeout=60.0):
         """Call replan; return ``(seconds to the answer, response)``."""
