@@ -116,7 +116,7 @@ def _rewrite(path, tmp_path, **changes):
 def test_model_set_errors_name_the_file(tiny_set, tmp_path):
     """Missing, corrupt and mismatched sets are CheckpointErrors naming what is wrong."""
     path, _, _ = tiny_set
-    with pytest.raises(CheckpointError, match='model set not found'):
+    with pytest.raises(CheckpointError, match=r'model set \(JSON\) not found'):
         load_model_set(tmp_path / 'nothing.set.json')
     broken = tmp_path / 'broken.set.json'
     broken.write_text('{"format": ')

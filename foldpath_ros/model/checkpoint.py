@@ -100,24 +100,38 @@ def save_checkpoint(path, model, *, normalization_scale, categories, metadata=No
     return weights_path
 
 
-def _read_document(json_path):
-    if not json_path.is_file():
-        raise CheckpointError(f'{json_path}: checkpoint config (JSON) not found')
+def read_versioned_json(path, format_name, version, required, noun):
+    """
+    Return the JSON mapping at ``path`` written in ``format_name`` ``version``.
+
+    ``required``: keys it must hold; ``noun``: what the file is, for the messages ("checkpoint
+    config", "model set"). Raises :class:`CheckpointError` naming ``path`` when the file is
+    missing, not JSON, of another format or version, or lacks a key.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f'{path}: {noun} (JSON) not found')
     try:
-        document = json.loads(json_path.read_text())
+        document = json.loads(path.read_text(encoding='utf-8'))
     except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise CheckpointError(f'{json_path}: not valid JSON: {error}') from None
-    if not isinstance(document, dict) or document.get('format') != FORMAT:
-        raise CheckpointError(f'{json_path}: not a foldpath_ros checkpoint config '
-                              f'(expected "format": "{FORMAT}")')
-    if document.get('format_version') != FORMAT_VERSION:
-        raise CheckpointError(f'{json_path}: unsupported format_version '
+        raise CheckpointError(f'{path}: not valid JSON: {error}') from None
+    if not isinstance(document, dict) or document.get('format') != format_name:
+        raise CheckpointError(f'{path}: not a foldpath_ros {noun} '
+                              f'(expected "format": "{format_name}")')
+    if document.get('format_version') != version:
+        raise CheckpointError(f'{path}: unsupported format_version '
                               f'{document.get("format_version")!r} (this code reads '
-                              f'{FORMAT_VERSION})')
-    for key in ('model', 'normalization_scale', 'categories'):
+                              f'{version})')
+    for key in required:
         if key not in document:
-            raise CheckpointError(f'{json_path}: missing field "{key}"')
+            raise CheckpointError(f'{path}: missing field "{key}"')
     return document
+
+
+def _read_document(json_path):
+    return read_versioned_json(json_path, FORMAT, FORMAT_VERSION,
+                               ('model', 'normalization_scale', 'categories'),
+                               'checkpoint config')
 
 
 def _scale(document, json_path):

@@ -28,7 +28,7 @@ import json
 import math
 from pathlib import Path
 
-from .checkpoint import CheckpointError, load_checkpoint
+from .checkpoint import CheckpointError, load_checkpoint, read_versioned_json
 
 FORMAT = 'foldpath_ros.model_set'
 FORMAT_VERSION = 1
@@ -124,23 +124,8 @@ class ModelSet:
 
 
 def _read(path):
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f'{path}: model set not found')
-    try:
-        document = json.loads(path.read_text(encoding='utf-8'))
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise CheckpointError(f'{path}: not valid JSON: {error}') from None
-    if not isinstance(document, dict) or document.get('format') != FORMAT:
-        raise CheckpointError(f'{path}: not a foldpath_ros model set (expected "format": '
-                              f'"{FORMAT}")')
-    if document.get('format_version') != FORMAT_VERSION:
-        raise CheckpointError(f'{path}: unsupported format_version '
-                              f'{document.get("format_version")!r} (this code reads '
-                              f'{FORMAT_VERSION})')
-    for key in ('general', 'specialists', 'selector'):
-        if key not in document:
-            raise CheckpointError(f'{path}: missing field "{key}"')
+    document = read_versioned_json(path, FORMAT, FORMAT_VERSION,
+                                   ('general', 'specialists', 'selector'), 'model set')
     if not isinstance(document['specialists'], dict) or not document['specialists']:
         raise CheckpointError(f'{path}: "specialists" must map categories to checkpoints')
     return document
