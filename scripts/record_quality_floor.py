@@ -100,12 +100,10 @@ def checkpoint_hashes(checkpoint):
     the set's order, one per line) and the second the set's JSON and its members' configs.
     """
     from foldpath_ros.model.checkpoint import checkpoint_paths
-    from foldpath_ros.model.model_set import is_model_set
+    from foldpath_ros.model.model_set import is_model_set, member_paths
 
     if is_model_set(checkpoint):
-        document = json.loads(Path(checkpoint).read_text())
-        members = [document['general']] + list(document['specialists'].values())
-        pairs = [checkpoint_paths(Path(checkpoint).parent / member) for member in members]
+        pairs = [checkpoint_paths(member) for member in member_paths(checkpoint).values()]
         weights = [sha256_of(pair[0]) for pair in pairs]
         configs = [sha256_of(checkpoint)] + [sha256_of(pair[1]) for pair in pairs]
         return {'checkpoint_sha256': hashlib.sha256('\n'.join(weights).encode()).hexdigest(),
@@ -121,8 +119,7 @@ def planner_metadata(planner):
     """Return the metadata of every model the planner may run (a set's members too)."""
     if planner.model_set is None:
         return [planner.metadata]
-    return [planner.model_set.general.metadata] + [
-        loaded.metadata for loaded in planner.model_set.specialists.values()]
+    return [loaded.metadata for loaded in planner.model_set.members.values()]
 
 
 def check_not_training_seeds(metadata, regression_parts=REGRESSION_PARTS):

@@ -121,6 +121,23 @@ class PaintNetDataset:
         }
 
 
+def network_batches(dataset, indices, batch_size, canonical):
+    """
+    Yield ``(items, batch)`` for ``dataset[indices]`` in batches of ``batch_size``.
+
+    ``canonical``: each item is first turned into its canonical yaw
+    (:func:`foldpath_ros.data.canonical.to_canonical`, which records the ``rotation``), as a
+    model trained in it needs; ``batch`` is :func:`collate_samples` of the items.
+    """
+    from foldpath_ros.data.canonical import to_canonical
+
+    for start in range(0, len(indices), batch_size):
+        items = [dataset[i] for i in indices[start:start + batch_size]]
+        if canonical:
+            items = [to_canonical(item) for item in items]
+        yield items, collate_samples(items)
+
+
 def collate_samples(items):
     """
     Collate data-set items into a batch dict.

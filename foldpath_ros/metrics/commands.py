@@ -15,6 +15,7 @@ reports side by side (FoldPath beside its baselines).
 Both ``eval`` and ``score`` write ``report.md``, ``report.json`` and ``figures/*.png``
 (:mod:`.report`).
 """
+import math
 from pathlib import Path
 
 
@@ -229,9 +230,9 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     """
     import torch
 
-    from foldpath_ros.data.canonical import from_canonical, to_canonical
+    from foldpath_ros.data.canonical import from_canonical
     from foldpath_ros.data.normalize import Normalization
-    from foldpath_ros.data.paintnet_dataset import collate_samples, PaintNetDataset
+    from foldpath_ros.data.paintnet_dataset import network_batches, PaintNetDataset
     from foldpath_ros.metrics.predictions import write_prediction
     from foldpath_ros.model.checkpoint import load_checkpoint
     from foldpath_ros.model.model_set import is_model_set, load_model_set
@@ -240,23 +241,18 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     loaded = model_set.general if model_set else load_checkpoint(checkpoint, device=device)
     config = loaded.config
     s = torch.linspace(-1.0, 1.0, config.test_waypoints, device=device)  # (T,)
-    # centre the clouds as the model was trained (train.centre in its metadata)
-    train_config = loaded.metadata.get('train_config') or {}
-    centre = train_config.get('centre', 'vertices')
-    canonical = bool(train_config.get('canonical_pose', False))
+    # centred and turned as the model was trained (its train_config)
+    canonical = loaded.canonical_pose
     count = 0
     for category in categories:
         dataset = PaintNetDataset(data, [category], split=split,
                                   num_points=config.num_points,
-                                  scale=loaded.normalization_scale, centre=centre)
+                                  scale=loaded.normalization_scale, centre=loaded.centre)
         indices = list(range(len(dataset)))[:max_samples]
-        batches = [indices[i:i + batch_size] for i in range(0, len(indices), batch_size)]
         wrap = progress or (lambda iterable, **_: iterable)
-        for batch_indices in wrap(batches, desc=f'{category}: predicting', unit='batch'):
-            items = [dataset[i] for i in batch_indices]
-            if canonical:  # run the network in the canonical yaw, as it was trained
-                items = [to_canonical(item) for item in items]
-            batch = collate_samples(items)
+        for items, batch in wrap(network_batches(dataset, indices, batch_size, canonical),
+                                 total=math.ceil(len(indices) / batch_size),
+                                 desc=f'{category}: predicting', unit='batch'):
             points = batch['points'].to(device)  # (B, P, 3)
             with torch.no_grad():
                 if model_set is None:

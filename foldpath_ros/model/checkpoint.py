@@ -36,6 +36,28 @@ class LoadedCheckpoint:
     # Training metadata as saved (epoch, metrics, ...), plus 'versions' of the writing libraries.
     metadata: dict
 
+    @property
+    def canonical_pose(self):
+        """Return True when the model was trained in the canonical yaw (its input must be)."""
+        return input_conventions(self.metadata)[0]
+
+    @property
+    def centre(self):
+        """Return how its training centred the clouds ('vertices' or 'surface')."""
+        return input_conventions(self.metadata)[1]
+
+
+def input_conventions(metadata):
+    """
+    Return ``(canonical_pose, centre)`` of a checkpoint's ``metadata``: its input conventions.
+
+    From the recorded ``train_config``; a checkpoint without one ran unturned on clouds centred
+    on the mesh-vertex mean (PaintNet's convention).
+    """
+    train_config = (metadata or {}).get('train_config') or {}
+    return (bool(train_config.get('canonical_pose', False)),
+            train_config.get('centre', 'vertices'))
+
 
 def checkpoint_paths(path):
     """Return ``(weights_path, json_path)`` for a stem, ``X.safetensors`` or ``X.json``."""

@@ -106,14 +106,11 @@ def selector_features(loaded, data, split, categories, max_samples, draws, scan_
     import numpy as np
     import torch
 
-    from foldpath_ros.data.canonical import to_canonical
-    from foldpath_ros.data.paintnet_dataset import collate_samples, PaintNetDataset
+    from foldpath_ros.data.paintnet_dataset import network_batches, PaintNetDataset
     from foldpath_ros.planner import Planner
 
     from .selector import encoder_features
 
-    train_config = loaded.metadata.get('train_config') or {}
-    canonical = bool(train_config.get('canonical_pose', False))
     planner = Planner(loaded.model, loaded.config, loaded.normalization_scale,
                       metadata=loaded.metadata)
     rng = np.random.default_rng(seed)
@@ -123,17 +120,15 @@ def selector_features(loaded, data, split, categories, max_samples, draws, scan_
                                   num_points=loaded.config.num_points,
                                   resample_each_epoch=True,
                                   scale=loaded.normalization_scale,
-                                  centre=train_config.get('centre', 'vertices'))
+                                  centre=loaded.centre)
         indices = list(range(len(dataset)))[:max_samples]
         for draw in range(draws):
             dataset.set_epoch(draw)
-            for start in range(0, len(indices), batch_size):
-                items = [dataset[i] for i in indices[start:start + batch_size]]
-                if canonical:
-                    items = [to_canonical(item) for item in items]
-                points = collate_samples(items)['points']  # (B, P, 3)
+            for items, batch in network_batches(dataset, indices, batch_size,
+                                                loaded.canonical_pose):
                 with torch.no_grad():
-                    features.append(encoder_features(loaded.model, points).double().numpy())
+                    features.append(
+                        encoder_features(loaded.model, batch['points']).double().numpy())
                 labels += [label] * len(items)
         for index in indices if scan_draws else ():
             mesh = dataset.sample(index).mesh

@@ -58,11 +58,9 @@ class Choice:
 
 
 def _input_signature(loaded):
-    train_config = loaded.metadata.get('train_config') or {}
     config = loaded.config
     return {'num_points': config.num_points, 'test_waypoints': config.test_waypoints,
-            'canonical_pose': bool(train_config.get('canonical_pose', False)),
-            'centre': train_config.get('centre', 'vertices')}
+            'canonical_pose': loaded.canonical_pose, 'centre': loaded.centre}
 
 
 @dataclass(frozen=True)
@@ -81,15 +79,18 @@ class ModelSet:
     metadata: dict
 
     @property
+    def members(self):
+        """Return ``{name: LoadedCheckpoint}``: 'general', then the categories."""
+        return {GENERAL: self.general, **self.specialists}
+
+    @property
     def names(self):
         """Return the models' names: 'general', then the categories."""
-        return (GENERAL,) + tuple(self.specialists)
+        return tuple(self.members)
 
     def model(self, name):
         """Return the FoldPath called ``name`` ('general' or a category); KeyError if none."""
-        if name == GENERAL:
-            return self.general.model
-        return self.specialists[name].model
+        return self.members[name].model
 
     def probabilities(self, points):
         """Return the selector's probabilities ``(B, K)`` for normalised ``points`` [B, P, 3]."""
@@ -131,11 +132,24 @@ def _read(path):
     return document
 
 
+def member_paths(path, document=None):
+    """
+    Return ``{name: checkpoint path}`` of the set ``path``: 'general', then the categories.
+
+    ``document`` is the set's JSON when already read. The paths are the JSON's, relative to
+    its folder; CheckpointError naming the set when one is not a file name.
+    """
+    document = _read(path) if document is None else document
+    named = {GENERAL: document['general'], **document['specialists']}
+    for name, member in named.items():
+        if not isinstance(member, str) or not member:
+            raise CheckpointError(f'{path}: the {name} model must be a checkpoint file name')
+    return {name: Path(path).parent / member for name, member in named.items()}
+
+
 def _load_member(path, name, member, device):
-    if not isinstance(member, str) or not member:
-        raise CheckpointError(f'{path}: the {name} model must be a checkpoint file name')
     try:
-        return load_checkpoint(Path(path).parent / member, device=device)
+        return load_checkpoint(member, device=device)
     except CheckpointError as error:
         raise CheckpointError(f'{path}: {name} model: {error}') from None
 
@@ -152,7 +166,8 @@ def load_model_set(path, device='cpu'):
     if set(selector.categories) != set(document['specialists']):
         raise CheckpointError(f'{path}: the selector chooses among {list(selector.categories)} '
                               f'but the specialists are {list(document["specialists"])}')
-    general = _load_member(path, GENERAL, document['general'], device)
+    members = member_paths(path, document)
+    general = _load_member(path, GENERAL, members[GENERAL], device)
     expected = 2 * general.config.width
     if selector.num_features != expected:
         raise CheckpointError(f'{path}: the selector reads {selector.num_features} features; '
@@ -160,7 +175,7 @@ def load_model_set(path, device='cpu'):
     signature = _input_signature(general)
     specialists = {}
     for category in selector.categories:
-        loaded = _load_member(path, category, document['specialists'][category], device)
+        loaded = _load_member(path, category, members[category], device)
         if _input_signature(loaded) != signature or not math.isclose(
                 loaded.normalization_scale, general.normalization_scale, rel_tol=1e-9):
             raise CheckpointError(

@@ -10,6 +10,7 @@ logistic regression, fitted by :func:`fit_selector` on labelled training parts. 
 enough to live in the set's JSON as plain numbers; nothing is unpickled.
 """
 import contextlib
+import dataclasses
 from dataclasses import dataclass
 import math
 
@@ -157,6 +158,5 @@ def fit_selector(features, labels, categories, l2=1e-2, max_iterations=200):
                                 bias.detach().numpy().copy())
     accuracy = float((selector.probabilities(features).argmax(axis=1) == labels).mean())
     counts = {name: int((labels == index).sum()) for index, name in enumerate(categories)}
-    return CategorySelector(categories, mean, std, selector.weight, selector.bias,
-                            fit={'samples': counts, 'accuracy': accuracy, 'loss': loss,
-                                 'l2': l2})
+    return dataclasses.replace(selector, fit={'samples': counts, 'accuracy': accuracy,
+                                              'loss': loss, 'l2': l2})

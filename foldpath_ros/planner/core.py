@@ -37,6 +37,7 @@ import time
 import uuid
 
 from foldpath_ros.checks import check, Rule
+from foldpath_ros.model.checkpoint import input_conventions
 from foldpath_ros.planner.model_files import check_model_files
 from foldpath_ros.planner.plan import Plan
 from foldpath_ros.planner.postprocess import candidate_paths, NetworkFrame
@@ -118,8 +119,7 @@ class Planner:
         self.settings = settings if settings is not None else PlannerSettings()
         # A checkpoint trained in the canonical yaw (foldpath_ros.data.canonical) sees every
         # cloud turned into it, and its paths are turned back.
-        train_config = self.metadata.get('train_config') or {}
-        self.canonical_pose = bool(train_config.get('canonical_pose', False))
+        self.canonical_pose = input_conventions(self.metadata)[0]
 
     @classmethod
     def from_checkpoint(cls, path, device='cpu', settings=None):
