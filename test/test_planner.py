@@ -304,6 +304,7 @@ def test_parallel_retiming_equals_in_process(planner, points):
 
 def test_a_killed_retime_worker_does_not_lose_the_plan(planner, points):
     """A pool whose worker died: the plan is retimed in-process, the next one gets a new pool."""
+    import contextlib
     import os
     import signal
 
@@ -312,8 +313,13 @@ def test_a_killed_retime_worker_does_not_lose_the_plan(planner, points):
     settings = planner.settings.replace(max_paths=4, retime_workers=2)
     reference = planner.plan(points, settings)
     pool = parallel._POOLS[2]
-    for process in list(pool._processes.values()):
-        os.kill(process.pid, signal.SIGKILL)
+    processes = list(pool._processes.values())
+    for process in processes:
+        # The pool's manager thread reaps its other workers as soon as it sees one die, so
+        # a later one may already be gone: that is the state this test wants.
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(process.pid, signal.SIGKILL)
+    for process in processes:
         process.join(timeout=10)
     plan = planner.plan(points, settings)
     assert plan.num_paths == reference.num_paths

@@ -160,6 +160,8 @@ def _ddp_worker(rank, world, port, out_dir, items):
     Trainer(model_config_from_dict(TINY), config, out_dir,
             MapData(items, config, dist_info.rank, dist_info.world), [], 1.0, ['cuboids'],
             dist_info=dist_info, progress=False).run()
+    # Both ranks past their last collective before either tears gloo down.
+    torch.distributed.barrier()
     torch.distributed.destroy_process_group()
 
 

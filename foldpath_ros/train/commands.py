@@ -221,6 +221,12 @@ def run_train(args):
                           data_spec=str(data), stop_at_step=args.stop_at_step,
                           init_from=args.init)
         summary = trainer.run()
+        if dist_info.initialised_here:
+            import torch.distributed as dist
+
+            # Every rank past its last collective before any tears the group down (a rank
+            # that destroyed it while a peer's gloo threads still ran aborted the peer).
+            dist.barrier()
     finally:
         if dist_info.initialised_here:
             import torch.distributed as dist
