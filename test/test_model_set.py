@@ -2,7 +2,7 @@
 import json
 from pathlib import Path
 
-from checkpoints import write_tiny_checkpoint
+from checkpoints import write_tiny_checkpoint, write_tiny_set
 from foldpath_ros.model.checkpoint import CheckpointError
 from foldpath_ros.model.model_set import GENERAL, load_model_set, save_model_set
 from foldpath_ros.model.selector import CategorySelector, fit_selector
@@ -56,28 +56,7 @@ def test_selector_refuses_bad_input():
 @pytest.fixture(scope='module')
 def tiny_set(tmp_path_factory):
     """Return a set of three tiny random checkpoints and a selector on their features."""
-    import torch
-
-    from foldpath_ros.model.checkpoint import load_checkpoint
-    from foldpath_ros.model.selector import encoder_features
-
-    folder = tmp_path_factory.mktemp('tiny_set')
-    train_config = {'canonical_pose': True, 'centre': 'surface'}
-    general = write_tiny_checkpoint(folder, 'general', seed=0, train_config=train_config)
-    cuboids = write_tiny_checkpoint(folder, 'cuboids', seed=1, train_config=train_config)
-    windows = write_tiny_checkpoint(folder, 'windows', seed=2, train_config=train_config)
-    # Features of two unlike shapes (a flat plate and a tall thin column) label the classes.
-    rng = np.random.default_rng(0)
-    plates = rng.uniform(-1, 1, size=(12, 256, 3)) * [1.0, 1.0, 0.02]
-    columns = rng.uniform(-1, 1, size=(12, 256, 3)) * [0.1, 0.1, 1.0]
-    loaded = load_checkpoint(general)
-    points = torch.from_numpy(np.concatenate([plates, columns])).float()
-    features = encoder_features(loaded.model, points).double().numpy()
-    selector = fit_selector(features, np.repeat([0, 1], 12), ('cuboids', 'windows'))
-    path = save_model_set(folder / 'tiny.set.json', general,
-                          {'cuboids': cuboids, 'windows': windows}, selector,
-                          metadata={'purpose': 'tests'})
-    return path, plates, columns
+    return write_tiny_set(tmp_path_factory.mktemp('tiny_set'))
 
 
 def test_model_set_loads_and_chooses(tiny_set):
@@ -162,9 +141,10 @@ def test_planner_plans_with_the_chosen_model(tiny_set, part_points):
     # Naming a model plans with it: the general one plans as its checkpoint alone does.
     general = planner.plan(part_points, settings.replace(category='general'))
     alone = Planner.from_checkpoint(Path(path).parent / 'general.safetensors',
-                                    settings=settings).plan(part_points)
-    assert general.extras['model'] == GENERAL and general.num_paths == alone.num_paths
-    for ours, theirs in zip(general.paths, alone.paths):
+                                    settings=settings)
+    reference = alone.plan(part_points)
+    assert general.extras['model'] == GENERAL and general.num_paths == reference.num_paths
+    for ours, theirs in zip(general.paths, reference.paths):
         np.testing.assert_allclose(ours, theirs)
     windows = planner.plan(part_points, settings.replace(category='windows'))
     assert windows.extras['model'] == 'windows' and windows.extras['model_choice'] == (
@@ -174,6 +154,13 @@ def test_planner_plans_with_the_chosen_model(tiny_set, part_points):
         planner.model_set.model('windows'))
     with pytest.raises(ValueError, match="category 'shelves'"):
         planner.plan(part_points, settings.replace(category='shelves'))
+    # check_settings (what the node runs on a parameter change) refuses it before any plan.
+    with pytest.raises(ValueError, match=r"category 'shelves'.*has models \['general', "
+                       r"'cuboids', 'windows'\]"):
+        planner.check_settings(settings.replace(category='shelves'))
+    for category in ('auto', 'general', 'windows'):
+        planner.check_settings(settings.replace(category=category))
+    alone.check_settings(settings.replace(category='shelves'))  # one checkpoint plans all
     with pytest.raises(ValueError, match='category must be one of'):
         settings.replace(category='boats')
 

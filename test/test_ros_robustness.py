@@ -14,7 +14,7 @@ import subprocess
 import sys
 import time
 
-from checkpoints import write_tiny_checkpoint
+from checkpoints import write_tiny_checkpoint, write_tiny_set
 from foldpath_ros.ros.cloud import encode_cloud
 from foldpath_ros.ros.diagnostics import KEYS, STAGES
 from foldpath_ros.ros.messages import plan_id_of
@@ -303,6 +303,34 @@ def test_startup_refuses_a_double_just_above_its_range(checkpoint):
     lines = [line for line in (result.stdout + result.stderr).splitlines() if line.strip()]
     assert result.returncode == 1 and len(lines) == 1, lines
     assert 'spray_speed must lie in [0.001, 5]' in lines[0]
+
+
+def test_startup_refuses_a_category_the_model_set_lacks(tmp_path):
+    """``-p category:=shelves`` on a set without a shelves model: refused in one line."""
+    model_set, _, _ = write_tiny_set(tmp_path)
+    result = _cli('--ros-args', '-p', f'model_path:={model_set}', '-p', 'category:=shelves')
+    lines = [line for line in (result.stdout + result.stderr).splitlines() if line.strip()]
+    assert result.returncode == 1 and len(lines) == 1, lines
+    assert "category 'shelves'" in lines[0] and "'cuboids', 'windows'" in lines[0]
+
+
+def test_running_node_refuses_a_category_the_model_set_lacks(tmp_path):
+    """Live: ``category`` shelves on a cuboids/windows set is refused; windows is taken."""
+    model_set, _, _ = write_tiny_set(tmp_path)
+    process = PlannerProcess(model_set, {'auto_plan': 'false'})
+    client = PlannerClient(process)
+    try:
+        client.wait_ready()
+        (refused,) = client.set_parameters(category='shelves')
+        assert not refused.successful and "has models ['general', 'cuboids', 'windows']" in (
+            refused.reason)
+        assert client.get_parameters('category') == {'category': 'auto'}
+        (taken,) = client.set_parameters(category='windows')
+        assert taken.successful, taken.reason
+        assert client.get_parameters('category') == {'category': 'windows'}
+    finally:
+        client.close()
+        assert process.interrupt() == 0, process.output()[-2000:]
 
 
 def _send(topic, megabytes, count, profile=None):

@@ -99,6 +99,12 @@ class ModelSet:
         features = encoder_features(self.general.model, points)  # (B, 2C)
         return self.selector.probabilities(features.double().cpu().numpy())
 
+    def check_category(self, category):
+        """Raise ValueError unless ``category`` is 'auto' or names a model of this set."""
+        if category != 'auto' and category != GENERAL and category not in self.specialists:
+            raise ValueError(f'category {category!r}: this model set ({self.source}) has '
+                             f'models {list(self.names)}')
+
     def choose(self, points, category='auto', min_probability=0.8):
         """
         Return the :class:`Choice` for one normalised cloud ``points`` [1, P, 3].
@@ -108,9 +114,7 @@ class ModelSet:
         a category name picks that model (ValueError if the set has none).
         """
         if category != 'auto':
-            if category != GENERAL and category not in self.specialists:
-                raise ValueError(f'category {category!r}: this model set ({self.source}) has '
-                                 f'models {list(self.names)}')
+            self.check_category(category)
             return Choice(category, self.model(category), None, 'named by the category setting')
         threshold = float(min_probability)
         row = self.probabilities(points)[0]  # (K,)

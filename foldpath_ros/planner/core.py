@@ -165,6 +165,17 @@ class Planner:
         return self.model_set.choose(sampled, settings.category,
                                      settings.category_min_probability)
 
+    def check_settings(self, settings):
+        """
+        Raise ValueError where ``settings`` ask this planner's model for what it lacks.
+
+        A ``category`` that a model set has no model for is refused here, so that the node
+        refuses the parameter instead of failing its next plan; a single checkpoint plans
+        every part whatever the category.
+        """
+        if self.model_set is not None:
+            self.model_set.check_category(settings.category)
+
     def resolved(self, settings=None):
         """Return ``settings`` (default: this planner's) with None sizes set from the model."""
         settings = settings if settings is not None else self.settings

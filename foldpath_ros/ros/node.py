@@ -167,7 +167,7 @@ class PlannerNode(Node):
                 raise StartupError(f'invalid parameter: {reason}')
         try:
             self._options()
-            self._settings()
+            self.planner.check_settings(self._settings())
         except ValueError as error:
             raise StartupError(f'invalid parameters: {error}') from None
 
@@ -199,7 +199,7 @@ class PlannerNode(Node):
                 return SetParametersResult(successful=False, reason=reason)
         overrides = {parameter.name: parameter.value for parameter in changes}
         try:
-            self._settings(overrides)
+            self.planner.check_settings(self._settings(overrides))
             self._options(overrides)
         except (TypeError, ValueError) as error:
             return SetParametersResult(successful=False, reason=str(error))
