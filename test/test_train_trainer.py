@@ -48,7 +48,8 @@ def trainer(out_dir, items, heldout=(), **overrides):
     """Return a Trainer of the tiny model on a map dataset of ``items``."""
     settings = {'batch_size': 2, 'epochs': 3, 'lr': 3e-3, 'workers': 0, 'log_every': 1,
                 'checkpoint_minutes': 0.0, 't_min': 8, 't_max': 24, 'heldout_size': 2}
-    extra = {key: overrides.pop(key) for key in ('resume', 'stop_at_step') if key in overrides}
+    extra = {key: overrides.pop(key) for key in ('resume', 'stop_at_step', 'init_from')
+             if key in overrides}
     settings.update(overrides)
     config = TrainConfig(**settings)
     return Trainer(model_config_from_dict(TINY), config, out_dir, MapData(items, config, 0, 1),
@@ -185,6 +186,26 @@ def test_two_process_gloo_matches_one_process(tmp_path):
     ddp = load_checkpoint(tmp_path / 'ddp' / 'last').model.state_dict()
     for name, tensor in one.items():
         assert torch.allclose(tensor, ddp[name], atol=1e-4), name
+
+
+def test_confidence_head_only_training_keeps_every_other_weight(tmp_path):
+    """``trainable: confidence_head`` moves the confidence head only; it needs --init."""
+    items = procedural_items(4)
+    trainer(tmp_path / 'start', items, epochs=1).run()
+    start = tmp_path / 'start' / 'last.safetensors'
+    run = trainer(tmp_path / 'ranked', items, epochs=2, init_from=start,
+                  trainable='confidence_head', confidence_target='quality')
+    run.run()
+    before = load_checkpoint(start).model.state_dict()
+    after = load_checkpoint(tmp_path / 'ranked' / 'last').model.state_dict()
+    moved = {name for name in before if not torch.equal(before[name], after[name])}
+    assert moved and all(name.startswith('confidence_head.') for name in moved), moved
+    assert len(run.optimizer.param_groups[0]['params']) == len(
+        list(run.model.confidence_head.parameters()))
+    with pytest.raises(ValueError, match='give --init'):
+        trainer(tmp_path / 'nothing', items, trainable='confidence_head')
+    with pytest.raises(ValueError, match='train.trainable must be one of'):
+        TrainConfig(trainable='decoder')
 
 
 def test_matched_only_head_gives_the_full_gradient():

@@ -20,6 +20,8 @@ _INDEX = Rule('a count from 0', 'int', low=0)
 _NON_NEGATIVE = Rule('a number >= 0', 'double', low=0.0)
 _LEARNING_RATE = Rule('a number in (0, 1)', 'double', 0.0, 1.0, positive=True)
 # train-config fields that may change on resume without changing the results
+#: What ``train.trainable`` accepts.
+TRAINABLE = ('all', 'confidence_head')
 RESUME_FREE = ('workers', 'log_every', 'checkpoint_every', 'checkpoint_minutes')
 
 
@@ -61,6 +63,10 @@ class TrainConfig:
     focal_gamma: float = 2.0
     focal_alpha: float = None
     confidence_target: str = 'binary'
+    # Which weights train: 'all', or 'confidence_head' (everything else frozen: the paths stay
+    # exactly those of the --init checkpoint and only their ranking learns, e.g. a new
+    # confidence_target on a trained model; the frozen part runs without autograd).
+    trainable: str = 'all'
     # Augmentations (see foldpath_ros.train.augment).
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     # Logging / evaluation / checkpoints.
@@ -123,6 +129,9 @@ class TrainConfig:
         if not 2 <= self.t_min <= self.t_max:
             raise ValueError(f'train.t_min/t_max must satisfy 2 <= t_min <= t_max, got '
                              f'{self.t_min}, {self.t_max}')
+        if self.trainable not in TRAINABLE:
+            raise ValueError(f'train.trainable must be one of {TRAINABLE}, got '
+                             f'{self.trainable!r}')
         if self.confidence_target not in CONFIDENCE_TARGETS:
             raise ValueError(f'train.confidence_target must be one of {CONFIDENCE_TARGETS}, '
                              f'got {self.confidence_target!r}')

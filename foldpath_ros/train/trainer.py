@@ -113,9 +113,16 @@ class Trainer:
         self.init_from = None
         if init_from is not None and not resume:
             self._warm_start(init_from)
+        if config.trainable != 'all':
+            if init_from is None and not resume:
+                raise ValueError(f'train.trainable {config.trainable!r} trains one part of a '
+                                 'trained model: give --init CHECKPOINT')
+            self.model.requires_grad_(False)
+            getattr(self.model, config.trainable).requires_grad_(True)
+        trainable = [p for p in self.model.parameters() if p.requires_grad]
         # fused Adam: one kernel over all parameters; the per-tensor default costs more than
         # the whole backward pass of the small model on a CPU.
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr,
+        self.optimizer = torch.optim.Adam(trainable, lr=config.lr,
                                           weight_decay=config.weight_decay, fused=True)
         self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
             self.optimizer, T_max=max(self.total_steps, 1), eta_min=config.lr_min)
