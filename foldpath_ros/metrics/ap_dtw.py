@@ -448,18 +448,36 @@ def average_precision(fscores, confidences, tau):
     if total_gt == 0:
         return float('nan')
     order = np.argsort(-np.asarray(scores), kind='mergesort')
-    matched = [np.zeros(np.shape(m)[1], dtype=bool) for m in fscores]
-    true_positive = np.zeros(len(order), dtype=bool)
-    for rank, flat in enumerate(order):
-        s, n = sample_index[flat], query_index[flat]
-        if matched[s].size == 0:
-            continue
-        row = np.where(matched[s], -1.0, np.asarray(fscores[s][n], dtype=np.float64))
+    # A sample's matches depend only on its own predictions' order, which the global
+    # ranking keeps (stable sort), so each sample is matched on its own.
+    flags = [greedy_true_positives(m, c, tau) for m, c in zip(fscores, confidences)]
+    true_positive = np.array([flags[sample_index[flat]][query_index[flat]] for flat in order],
+                             dtype=bool)
+    return _interpolated_ap(true_positive, total_gt)
+
+
+def greedy_true_positives(matrix, confidence, tau):
+    """
+    Return which of one sample's predictions are true positives at F threshold ``tau``, (N,).
+
+    AP's matching: predictions in decreasing confidence (ties in query order) each take the
+    unmatched GT path they score best against, a true positive when that F is at least
+    ``tau``; a prediction of a stroke already matched (a duplicate) is a false positive.
+    ``matrix`` (N, G) F-scores, ``confidence`` (N,).
+    """
+    matrix = np.asarray(matrix, dtype=np.float64)
+    confidence = np.asarray(confidence, dtype=np.float64).reshape(-1)
+    true_positive = np.zeros(len(confidence), dtype=bool)
+    if matrix.ndim != 2 or matrix.shape[1] == 0:
+        return true_positive
+    matched = np.zeros(matrix.shape[1], dtype=bool)
+    for n in np.argsort(-confidence, kind='mergesort'):
+        row = np.where(matched, -1.0, matrix[n])
         best = int(np.argmax(row))
         if row[best] >= tau:
-            matched[s][best] = True
-            true_positive[rank] = True
-    return _interpolated_ap(true_positive, total_gt)
+            matched[best] = True
+            true_positive[n] = True
+    return true_positive
 
 
 def _interpolated_ap(true_positive, total_gt):

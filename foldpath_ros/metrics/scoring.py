@@ -130,6 +130,54 @@ def _snapped(prediction, mesh, index, max_offset):
                             confidences=prediction.confidences)
 
 
+def _ap_input(pred_root, data_root, category, name, index, options, scale):
+    """
+    Read one sample and its prediction and prepare them for AP as :func:`score_category` does.
+
+    Returns ``(sample, prediction, normalization, predicted paths, GT paths)``: the prediction
+    snapped onto the part's seeded scan when ``options.surface_snap`` > 0, both path lists
+    normalised by ``scale`` about the mesh, the GT densified to ``options.gt_max_spacing``.
+    """
+    from foldpath_ros.data import paintnet
+    from foldpath_ros.data.normalize import Normalization
+
+    sample = paintnet.read_sample(Path(data_root) / category / name)
+    prediction = read_prediction(pred_root, category, name)
+    if options.surface_snap > 0 and prediction.paths:
+        prediction = _snapped(prediction, sample.mesh, index, options.surface_snap)
+    norm = Normalization.for_mesh(sample.mesh.vertices, scale)
+    spacing = options.gt_max_spacing / scale  # normalised units
+    gt_norm = [ap_dtw.densify_path(norm.to_model(p), spacing) for p in sample.paths]
+    pred_norm = [norm.to_model(np.asarray(p, dtype=np.float64)) for p in prediction.paths]
+    return sample, prediction, norm, pred_norm, gt_norm
+
+
+def fscore_matrices(pred_root, data_root, category, split='train', options=None):
+    """
+    Return ``(fscores, confidences)`` of a category's predictions, one entry per sample.
+
+    ``fscores[i]`` is the (N, G) F-score matrix :func:`score_category` ranks for AP (same
+    snap, normalisation and tolerances, ``options`` a :class:`ScoreOptions`), ``confidences[i]``
+    the (N,) confidences, over the first ``options.max_samples`` parts of ``split``.
+    """
+    from foldpath_ros.data import paintnet
+
+    options = options or ScoreOptions()
+    scale = paintnet.dataset_scale_factor(data_root, [category])
+    names = paintnet.read_split(data_root, category, split)[:options.max_samples]
+    if not names:
+        raise ValueError(f'{data_root}/{category}: the {split} split is empty')
+    inputs, confidences = [], []
+    for index, name in enumerate(names):
+        _, prediction, _, pred_norm, gt_norm = _ap_input(pred_root, data_root, category, name,
+                                                         index, options, scale)
+        inputs.append((pred_norm, gt_norm))
+        confidences.append(np.asarray(prediction.confidences, dtype=np.float64))
+    fscores = ap_dtw.dataset_fscores(inputs, workers=options.workers, delta=options.delta,
+                                     theta_deg=options.theta_deg)
+    return fscores, confidences
+
+
 def _pcd_gt(gt_paths, poses_per_path):
     from foldpath_ros.data.sampling import resample_path
     s = np.linspace(-1.0, 1.0, poses_per_path)
@@ -161,7 +209,6 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
 
     """
     from foldpath_ros.data import paintnet
-    from foldpath_ros.data.normalize import Normalization
 
     options = options or ScoreOptions()
     wrap = progress or (lambda iterable, **_: iterable)
@@ -171,16 +218,10 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         names = names[:options.max_samples]
     if not names:
         raise ValueError(f'{data_root}/{category}: the {split} split is empty')
-    spacing = options.gt_max_spacing / scale  # normalised units
     samples, ap_inputs, confidences = [], [], []
     for index, name in enumerate(wrap(names, desc=f'{category}: PCD, coverage', unit='sample')):
-        sample = paintnet.read_sample(Path(data_root) / category / name)
-        prediction = read_prediction(pred_root, category, name)
-        if options.surface_snap > 0 and prediction.paths:
-            prediction = _snapped(prediction, sample.mesh, index, options.surface_snap)
-        norm = Normalization.for_mesh(sample.mesh.vertices, scale)
-        gt_norm = [ap_dtw.densify_path(norm.to_model(p), spacing) for p in sample.paths]
-        pred_norm = [norm.to_model(np.asarray(p, dtype=np.float64)) for p in prediction.paths]
+        sample, prediction, norm, pred_norm, gt_norm = _ap_input(
+            pred_root, data_root, category, name, index, options, scale)
         ap_inputs.append((pred_norm, gt_norm))
         confidences.append(prediction.confidences)
         keep = _confident(prediction, options.confidence_threshold)

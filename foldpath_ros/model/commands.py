@@ -15,7 +15,26 @@ accuracy on the test split is ``foldpath eval --checkpoint X.set.json``'s
 
 
 def register(subparsers):
-    """Add the ``model-set`` parser."""
+    """Add the ``model-set`` and ``calibrate`` parsers."""
+    calibrate = subparsers.add_parser(
+        'calibrate', help="Platt-scale a checkpoint's confidences (its paths and ranking kept)",
+        description="Fit p = sigmoid(a z + b) on the confidence logits z of a checkpoint's "
+                    "predictions on a split, labelled by AP's greedy matching at F >= --tau, "
+                    'and write the checkpoint with a and b folded into its confidence head '
+                    '(foldpath_ros/model/calibration.py).')
+    calibrate.add_argument('--checkpoint', required=True, help='X.safetensors to calibrate')
+    calibrate.add_argument('--data', required=True, help='PaintNet-format data set folder')
+    calibrate.add_argument('--split', default='train', choices=('train', 'test'),
+                           help='split fitted on (default train)')
+    calibrate.add_argument('--categories', nargs='+', default=None,
+                           help="categories fitted on (default: the checkpoint's)")
+    calibrate.add_argument('--max-samples', type=int, default=100,
+                           help='at most K parts per category (default 100)')
+    calibrate.add_argument('--tau', type=float, default=0.5,
+                           help='F-score at which a prediction is a true stroke (default 0.5)')
+    calibrate.add_argument('--out', required=True, help='calibrated checkpoint to write')
+    calibrate.set_defaults(func=run_calibrate)
+
     bundle = subparsers.add_parser(
         'model-set', help='bundle per-category checkpoints and a fitted category selector',
         description="Fit a category selector on the general checkpoint's encoder features "
@@ -164,5 +183,63 @@ def run_model_set(args):
     path = save_model_set(args.out, args.general, specialists, selector, metadata)
     print(f'selector fitted on {len(labels)} clouds ({selector.fit["samples"]}): accuracy '
           f'{selector.fit["accuracy"]:.3f} on them')
+    print(f'wrote {path}')
+    return 0
+
+
+def run_calibrate(args):
+    """Run ``foldpath calibrate``; returns the exit status."""
+    import tempfile
+
+    import numpy as np
+
+    from foldpath_ros.metrics.ap_dtw import greedy_true_positives
+    from foldpath_ros.metrics.commands import predict_checkpoint
+    from foldpath_ros.metrics.scoring import fscore_matrices, ScoreOptions
+    from foldpath_ros.model.checkpoint import load_checkpoint, save_checkpoint
+
+    from .calibration import fit_platt, fold_into_head, logit
+    from .model_set import is_model_set
+
+    if is_model_set(args.checkpoint):
+        raise ValueError(f'--checkpoint {args.checkpoint}: calibrate each checkpoint of a model '
+                         'set, then rebuild the set (foldpath model-set)')
+    if args.max_samples < 1 or not 0.0 < args.tau <= 1.0:
+        raise ValueError('--max-samples must be at least 1 and --tau in (0, 1]')
+    loaded = load_checkpoint(args.checkpoint)
+    categories = list(args.categories or loaded.categories)
+    fscores, confidences = [], []
+    with tempfile.TemporaryDirectory() as predictions:
+        predict_checkpoint(args.checkpoint, args.data, args.split, categories, predictions,
+                           max_samples=args.max_samples)
+        for category in categories:
+            matrices, values = fscore_matrices(predictions, args.data, category, args.split,
+                                               ScoreOptions(max_samples=args.max_samples))
+            fscores += matrices
+            confidences += values
+    labels = np.concatenate([greedy_true_positives(m, c, args.tau)
+                             for m, c in zip(fscores, confidences)])
+    z = logit(np.concatenate(confidences))
+    a, b = fit_platt(z, labels)
+    calibrated = 1.0 / (1.0 + np.exp(-(a * z + b)))
+    parts = len(confidences)
+    summary = {
+        'scale': a, 'shift': b, 'tau': args.tau, 'data': str(args.data), 'split': args.split,
+        'categories': categories, 'parts': parts, 'predictions': int(labels.size),
+        'true_strokes_per_part': float(labels.sum() / parts),
+        'expert_paths_per_part': float(sum(m.shape[1] for m in fscores) / parts),
+        'paths_per_part_at_0.5_before': float((np.exp(z) >= 1.0).sum() / parts),
+        'paths_per_part_at_0.5_after': float((calibrated >= 0.5).sum() / parts),
+        'calibrated_from': str(args.checkpoint),
+    }
+    fold_into_head(loaded.model, a, b)
+    metadata = dict(loaded.metadata, confidence_calibration=summary)
+    path = save_checkpoint(args.out, loaded.model, normalization_scale=loaded.normalization_scale,
+                           categories=loaded.categories, metadata=metadata)
+    print(f'calibrated on {parts} {args.split} parts ({labels.size} predictions, '
+          f'{summary["true_strokes_per_part"]:.1f} true strokes at F >= {args.tau:g} per part, '
+          f'expert {summary["expert_paths_per_part"]:.1f}): logit -> {a:.3f} z + {b:.3f}; '
+          f'paths per part at 0.5 {summary["paths_per_part_at_0.5_before"]:.1f} -> '
+          f'{summary["paths_per_part_at_0.5_after"]:.1f}')
     print(f'wrote {path}')
     return 0

@@ -1,0 +1,86 @@
+"""
+Confidence calibration: make a checkpoint's confidences mean what the default threshold assumes.
+
+A confidence head trained on the quality-aware target (``train.confidence_target: quality``)
+ranks a model's paths by how good they are, which is what AP rewards, but its values are
+expected qualities (the share of a path's samples within tolerance), not probabilities that
+a path is a true stroke: at the planner's threshold 0.5 it keeps about half of the paths the
+expert paints. Platt scaling fixes that without touching the ranking:
+
+1. run the checkpoint on a split's parts (``foldpath_ros.metrics.commands.predict_checkpoint``)
+   and score every prediction against the part's expert paths as ``foldpath eval`` does
+   (surface snap, F-scores: :func:`foldpath_ros.metrics.scoring.fscore_matrices`);
+2. label each prediction a true stroke when AP's greedy matching at F threshold ``tau`` gives
+   it a GT path of its own (:func:`foldpath_ros.metrics.ap_dtw.greedy_true_positives`: a
+   duplicate of a stroke already matched is a false one, as in AP);
+3. fit ``p = sigmoid(a z + b)`` on the confidence logits ``z`` (:func:`fit_platt`, ``a > 0``);
+4. fold ``a`` and ``b`` into the confidence head's last linear layer
+   (:func:`fold_into_head`), so the calibrated checkpoint is an ordinary checkpoint: the
+   planner, the node and ``foldpath eval`` need nothing new, and its paths and ranking (hence
+   every AP) are those of the input checkpoint.
+"""
+import math
+
+import numpy as np
+
+# L2 penalty of the Platt fit (on a and b): keeps a separable toy problem finite.
+RIDGE = 1e-6
+# Newton iterations of the Platt fit.
+MAX_ITERATIONS = 100
+
+
+def fit_platt(logits, labels):
+    """
+    Return ``(a, b)`` maximising the likelihood of ``labels`` under ``sigmoid(a z + b)``.
+
+    ``logits`` ``z`` (S,) finite, ``labels`` (S,) 0/1 with both values present. Raises
+    ValueError for bad input or a fit whose slope ``a`` is not positive (confidences that do
+    not rank true strokes above false ones cannot be calibrated by a monotone map).
+    """
+    z = np.asarray(logits, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels, dtype=np.float64).reshape(-1)
+    if z.shape != y.shape or z.size == 0:
+        raise ValueError(f'logits and labels must be equal-length vectors, got {z.shape}, '
+                         f'{y.shape}')
+    if not np.all(np.isfinite(z)):
+        raise ValueError('logits must be finite')
+    if not np.all((y == 0) | (y == 1)) or y.min() == y.max():
+        raise ValueError('labels must be 0/1 with both classes present')
+    features = np.stack([z, np.ones_like(z)], axis=1)  # (S, 2)
+    weights = np.array([1.0, 0.0])
+    for _ in range(MAX_ITERATIONS):
+        p = 1.0 / (1.0 + np.exp(-features @ weights))
+        gradient = features.T @ (p - y) + RIDGE * weights
+        hessian = (features * (p * (1.0 - p))[:, None]).T @ features + RIDGE * np.eye(2)
+        step = np.linalg.solve(hessian, gradient)
+        weights = weights - step
+        if np.abs(step).max() < 1e-10:
+            break
+    a, b = float(weights[0]), float(weights[1])
+    if not (math.isfinite(a) and math.isfinite(b)) or a <= 0.0:
+        raise ValueError(f'the confidences do not rank true strokes above false ones (Platt '
+                         f'slope {a:.3g}); calibration needs a positive slope')
+    return a, b
+
+
+def fold_into_head(model, a, b):
+    """Scale and shift ``model``'s confidence logits in place: ``z -> a z + b`` (``a > 0``)."""
+    import torch
+
+    if not (a > 0.0 and math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f'calibration needs a finite positive slope and a finite shift, got '
+                         f'{a}, {b}')
+    last = model.confidence_head.mlp[-1]
+    with torch.no_grad():
+        last.weight.mul_(a)
+        last.bias.mul_(a).add_(b)
+    return model
+
+
+def logit(confidences):
+    """Return ``log(p / (1 - p))`` of confidences in (0, 1), clipped away from 0 and 1."""
+    p = np.clip(np.asarray(confidences, dtype=np.float64), 1e-12, 1.0 - 1e-12)
+    return np.log(p) - np.log1p(-p)
+
+
+__all__ = ['fit_platt', 'fold_into_head', 'logit']

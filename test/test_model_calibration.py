@@ -1,0 +1,103 @@
+"""Confidence calibration: the Platt fit, folding it into the head, AP's matching, the command."""
+import json
+from pathlib import Path
+
+from checkpoints import write_tiny_checkpoint
+from foldpath_ros.metrics.ap_dtw import average_precision, greedy_true_positives
+from foldpath_ros.model.calibration import fit_platt, fold_into_head, logit
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_platt_fit_recovers_a_known_scale_and_shift():
+    """Labels drawn from sigmoid(2 z - 1) give back a ~ 2, b ~ -1."""
+    rng = np.random.default_rng(0)
+    z = rng.normal(scale=2.0, size=20000)
+    labels = rng.uniform(size=z.size) < 1.0 / (1.0 + np.exp(-(2.0 * z - 1.0)))
+    a, b = fit_platt(z, labels)
+    assert a == pytest.approx(2.0, abs=0.1) and b == pytest.approx(-1.0, abs=0.1)
+
+
+def test_platt_fit_refuses_what_it_cannot_calibrate():
+    """One class only, non-finite logits, mismatched lengths, a falling relation: errors."""
+    z = np.linspace(-3, 3, 50)
+    with pytest.raises(ValueError, match='both classes'):
+        fit_platt(z, np.zeros(50))
+    with pytest.raises(ValueError, match='finite'):
+        fit_platt(np.where(z > 0, np.inf, z), z > 0)
+    with pytest.raises(ValueError, match='equal-length'):
+        fit_platt(z, z[:10] > 0)
+    with pytest.raises(ValueError, match='positive slope'):
+        fit_platt(z, z < 0.3)  # higher confidence, fewer true strokes
+
+
+def test_folding_maps_every_logit_and_keeps_the_paths(tmp_path):
+    """The folded head's logits are a z + b of the original's; the poses are untouched."""
+    import torch
+
+    from foldpath_ros.model.checkpoint import load_checkpoint
+
+    path = write_tiny_checkpoint(tmp_path)
+    original, folded = load_checkpoint(path).model, load_checkpoint(path).model
+    fold_into_head(folded, 1.7, -0.4)
+    points = torch.rand(2, 256, 3) * 2 - 1
+    s = torch.linspace(-1, 1, 16)
+    with torch.no_grad():
+        poses, confidences = original(points, s)
+        poses_folded, confidences_folded = folded(points, s)
+    torch.testing.assert_close(poses_folded, poses)
+    expected = torch.sigmoid(1.7 * torch.logit(confidences.double()) - 0.4)
+    torch.testing.assert_close(confidences_folded.double(), expected, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(logit([0.5, 0.880797]), [0.0, 2.0], atol=1e-5)
+    with pytest.raises(ValueError, match='positive slope'):
+        fold_into_head(folded, 0.0, 1.0)
+
+
+def test_greedy_matching_counts_a_duplicate_as_false():
+    """Two predictions of one stroke: the more confident matches, the other does not."""
+    matrix = np.array([[0.9, 0.1], [0.8, 0.0], [0.2, 0.6], [0.1, 0.3]])  # (4 preds, 2 GT)
+    flags = greedy_true_positives(matrix, [0.7, 0.9, 0.5, 0.95], tau=0.5)
+    np.testing.assert_array_equal(flags, [False, True, True, False])
+    assert not greedy_true_positives(np.zeros((3, 0)), [0.1, 0.2, 0.3], 0.5).any()
+    # AP's own matching is the same: one sample, recall 2/2 reached at the third prediction.
+    assert average_precision([matrix], [[0.7, 0.9, 0.5, 0.95]], 0.5) == pytest.approx(
+        average_precision([matrix[[1, 2, 0, 3]]], [[0.9, 0.5, 0.7, 0.95]], 0.5))
+
+
+@pytest.mark.slow
+def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path):
+    """``foldpath calibrate`` on the shipped cuboids model: same paths, monotone confidences."""
+    import torch
+
+    from foldpath_ros.cli import main
+    from foldpath_ros.data import generate
+    from foldpath_ros.model.checkpoint import load_checkpoint
+
+    data = tmp_path / 'data'
+    generate.generate_dataset(data, ['cuboids'], 6, seed=7, test_fraction=0.34,
+                              progress=False)
+    shipped = REPO / 'models' / 'foldpath_small_cuboids.safetensors'
+    out = tmp_path / 'calibrated'
+    assert main(['calibrate', '--checkpoint', str(shipped), '--data', str(data),
+                 '--max-samples', '4', '--out', str(out)]) == 0
+    record = json.loads(out.with_suffix('.json').read_text())['metadata']
+    fit = record['confidence_calibration']
+    assert fit['parts'] == 4 and fit['scale'] > 0 and fit['categories'] == ['cuboids']
+    assert fit['expert_paths_per_part'] == pytest.approx(5.0, abs=1.0)
+    assert record['train_config'] == load_checkpoint(shipped).metadata['train_config']
+    before, after = load_checkpoint(shipped).model, load_checkpoint(out).model
+    points = torch.rand(1, before.config.num_points, 3) * 2 - 1
+    s = torch.linspace(-1, 1, 32)
+    with torch.no_grad():
+        poses, confidences = before(points, s)
+        poses_after, confidences_after = after(points, s)
+    torch.testing.assert_close(poses_after, poses)
+    order, order_after = confidences[0].argsort(), confidences_after[0].argsort()
+    assert torch.equal(order, order_after)
+    # A model set and nonsense arguments are clear errors.
+    assert main(['calibrate', '--checkpoint', str(REPO / 'models' / 'foldpath_small.set.json'),
+                 '--data', str(data), '--out', str(tmp_path / 'x')]) == 1
+    assert main(['calibrate', '--checkpoint', str(shipped), '--data', str(data), '--tau', '0',
+                 '--out', str(tmp_path / 'x')]) == 1
