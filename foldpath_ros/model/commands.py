@@ -30,8 +30,10 @@ def register(subparsers):
                            help="categories fitted on (default: the checkpoint's)")
     calibrate.add_argument('--max-samples', type=int, default=100,
                            help='at most K parts per category (default 100)')
-    calibrate.add_argument('--tau', type=float, default=0.5,
-                           help='F-score at which a prediction is a true stroke (default 0.5)')
+    calibrate.add_argument('--tau', type=float, default=0.25,
+                           help='F-score at which a prediction is a true stroke (default 0.25, '
+                           "the middle of AP_DTW_easy's thresholds: a stroke roughly in "
+                           'place, which still paints)')
     calibrate.add_argument('--out', required=True, help='calibrated checkpoint to write')
     calibrate.set_defaults(func=run_calibrate)
 
