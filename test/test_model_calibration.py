@@ -3,7 +3,7 @@ import json
 from pathlib import Path
 
 from checkpoints import write_tiny_checkpoint
-from foldpath_ros.metrics.ap_dtw import average_precision, greedy_true_positives
+from foldpath_ros.metrics.ap_dtw import average_precision, greedy_true_positives, TAUS_EASY
 from foldpath_ros.model.calibration import fit_platt, fold_into_head, logit
 import numpy as np
 import pytest
@@ -85,6 +85,10 @@ def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path):
     record = json.loads(out.with_suffix('.json').read_text())['metadata']
     fit = record['confidence_calibration']
     assert fit['parts'] == 4 and fit['scale'] > 0 and fit['categories'] == ['cuboids']
+    assert fit['tau_option'] == 'auto' and fit['tau'] in TAUS_EASY
+    counts = fit['paths_per_part_at_0.5_by_tau']  # the chosen one is the expert's count's nearest
+    assert abs(counts[f"{fit['tau']:g}"] - fit['expert_paths_per_part']) == min(
+        abs(count - fit['expert_paths_per_part']) for count in counts.values())
     assert fit['expert_paths_per_part'] == pytest.approx(5.0, abs=1.0)
     assert record['train_config'] == load_checkpoint(shipped).metadata['train_config']
     before, after = load_checkpoint(shipped).model, load_checkpoint(out).model
@@ -99,5 +103,6 @@ def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path):
     # A model set and nonsense arguments are clear errors.
     assert main(['calibrate', '--checkpoint', str(REPO / 'models' / 'foldpath_small.set.json'),
                  '--data', str(data), '--out', str(tmp_path / 'x')]) == 1
-    assert main(['calibrate', '--checkpoint', str(shipped), '--data', str(data), '--tau', '0',
-                 '--out', str(tmp_path / 'x')]) == 1
+    for tau in ('0', 'strict'):
+        assert main(['calibrate', '--checkpoint', str(shipped), '--data', str(data), '--tau',
+                     tau, '--out', str(tmp_path / 'x')]) == 1

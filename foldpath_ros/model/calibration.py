@@ -12,10 +12,12 @@ expert paints. Platt scaling fixes that without touching the ranking:
    (surface snap, F-scores: :func:`foldpath_ros.metrics.scoring.fscore_matrices`);
 2. label each prediction a true stroke when AP's greedy matching at F threshold ``tau`` gives
    it a GT path of its own (:func:`foldpath_ros.metrics.ap_dtw.greedy_true_positives`: a
-   duplicate of a stroke already matched is a false one, as in AP). ``foldpath calibrate``'s
-   default ``tau`` is 0.25, the middle of AP_DTW_easy's thresholds (a stroke roughly in
-   place, which still paints): measured on shelves (model card), 0.5 kept 14.9 paths per
-   part of the expert's 21.1 and painted 53.6 %, 0.25 kept 18.9 and painted 63.7 %;
+   duplicate of a stroke already matched is a false one, as in AP). ``foldpath calibrate
+   --tau auto`` (the default) tries AP_DTW_easy's thresholds 0.05 ... 0.5 and keeps the one
+   whose calibrated confidences keep the expert's number of paths per part at 0.5 on the
+   fitting parts: what the planner's default threshold assumes. A fixed ``tau`` trades paths
+   for precision: on shelves (model card) 0.5 kept 14.9 paths per part of the expert's 21.1
+   and painted 53.6 %, 0.25 kept 18.9 and painted 63.7 %, AP 54.2 either way;
 3. fit ``p = sigmoid(a z + b)`` on the confidence logits ``z`` (:func:`fit_platt`, ``a > 0``);
 4. fold ``a`` and ``b`` into the confidence head's last linear layer
    (:func:`fold_into_head`), so the calibrated checkpoint is an ordinary checkpoint: the

@@ -30,10 +30,11 @@ def register(subparsers):
                            help="categories fitted on (default: the checkpoint's)")
     calibrate.add_argument('--max-samples', type=int, default=100,
                            help='at most K parts per category (default 100)')
-    calibrate.add_argument('--tau', type=float, default=0.25,
-                           help='F-score at which a prediction is a true stroke (default 0.25, '
-                           "the middle of AP_DTW_easy's thresholds: a stroke roughly in "
-                           'place, which still paints)')
+    calibrate.add_argument('--tau', default='auto',
+                           help="F-score at which a prediction is a true stroke, or 'auto' "
+                           "(default): of AP_DTW_easy's thresholds 0.05 ... 0.5, the one whose "
+                           "calibrated confidences keep the expert's number of paths per part "
+                           'at 0.5 on the fitting parts')
     calibrate.add_argument('--out', required=True, help='calibrated checkpoint to write')
     calibrate.set_defaults(func=run_calibrate)
 
@@ -195,7 +196,7 @@ def run_calibrate(args):
 
     import numpy as np
 
-    from foldpath_ros.metrics.ap_dtw import greedy_true_positives
+    from foldpath_ros.metrics.ap_dtw import greedy_true_positives, TAUS_EASY
     from foldpath_ros.metrics.commands import predict_checkpoint
     from foldpath_ros.metrics.scoring import fscore_matrices, ScoreOptions
     from foldpath_ros.model.checkpoint import load_checkpoint, save_checkpoint
@@ -206,8 +207,9 @@ def run_calibrate(args):
     if is_model_set(args.checkpoint):
         raise ValueError(f'--checkpoint {args.checkpoint}: calibrate each checkpoint of a model '
                          'set, then rebuild the set (foldpath model-set)')
-    if args.max_samples < 1 or not 0.0 < args.tau <= 1.0:
-        raise ValueError('--max-samples must be at least 1 and --tau in (0, 1]')
+    tau = _tau_option(args.tau)
+    if args.max_samples < 1:
+        raise ValueError('--max-samples must be at least 1')
     loaded = load_checkpoint(args.checkpoint)
     categories = list(args.categories or loaded.categories)
     fscores, confidences = [], []
@@ -219,17 +221,35 @@ def run_calibrate(args):
                                                ScoreOptions(max_samples=args.max_samples))
             fscores += matrices
             confidences += values
-    labels = np.concatenate([greedy_true_positives(m, c, args.tau)
-                             for m, c in zip(fscores, confidences)])
     z = logit(np.concatenate(confidences))
-    a, b = fit_platt(z, labels)
-    calibrated = 1.0 / (1.0 + np.exp(-(a * z + b)))
     parts = len(confidences)
+    expert = sum(m.shape[1] for m in fscores) / parts
+    fits = {}
+    for candidate in (TAUS_EASY if tau is None else (tau,)):
+        labels = np.concatenate([greedy_true_positives(m, c, candidate)
+                                 for m, c in zip(fscores, confidences)])
+        try:
+            a, b = fit_platt(z, labels)
+        except ValueError:
+            if tau is not None:
+                raise
+            continue  # no true stroke (or no false one) at this threshold
+        kept = float((a * z + b >= 0.0).sum() / parts)
+        fits[candidate] = (a, b, labels, kept)
+    if not fits:
+        raise ValueError('no F threshold of 0.05 ... 0.5 gives both true and false strokes to '
+                         'fit on')
+    # auto: the count closest to the expert's; a tie goes to the stricter threshold
+    chosen = min(fits, key=lambda t: (abs(fits[t][3] - expert), -t))
+    a, b, labels, _ = fits[chosen]
+    calibrated = 1.0 / (1.0 + np.exp(-(a * z + b)))
     summary = {
-        'scale': a, 'shift': b, 'tau': args.tau, 'data': str(args.data), 'split': args.split,
+        'scale': a, 'shift': b, 'tau': chosen, 'tau_option': args.tau,
+        'paths_per_part_at_0.5_by_tau': {f'{t:g}': fit[3] for t, fit in fits.items()},
+        'data': str(args.data), 'split': args.split,
         'categories': categories, 'parts': parts, 'predictions': int(labels.size),
         'true_strokes_per_part': float(labels.sum() / parts),
-        'expert_paths_per_part': float(sum(m.shape[1] for m in fscores) / parts),
+        'expert_paths_per_part': float(expert),
         'paths_per_part_at_0.5_before': float((np.exp(z) >= 1.0).sum() / parts),
         'paths_per_part_at_0.5_after': float((calibrated >= 0.5).sum() / parts),
         'calibrated_from': str(args.checkpoint),
@@ -239,9 +259,22 @@ def run_calibrate(args):
     path = save_checkpoint(args.out, loaded.model, normalization_scale=loaded.normalization_scale,
                            categories=loaded.categories, metadata=metadata)
     print(f'calibrated on {parts} {args.split} parts ({labels.size} predictions, '
-          f'{summary["true_strokes_per_part"]:.1f} true strokes at F >= {args.tau:g} per part, '
+          f'{summary["true_strokes_per_part"]:.1f} true strokes at F >= {chosen:g} per part, '
           f'expert {summary["expert_paths_per_part"]:.1f}): logit -> {a:.3f} z + {b:.3f}; '
           f'paths per part at 0.5 {summary["paths_per_part_at_0.5_before"]:.1f} -> '
           f'{summary["paths_per_part_at_0.5_after"]:.1f}')
     print(f'wrote {path}')
     return 0
+
+
+def _tau_option(value):
+    """Return ``--tau`` as a float in (0, 1], or None for 'auto'."""
+    if value == 'auto':
+        return None
+    try:
+        tau = float(value)
+    except ValueError:
+        raise ValueError(f"--tau must be 'auto' or a number in (0, 1], got {value!r}") from None
+    if not 0.0 < tau <= 1.0:
+        raise ValueError(f"--tau must be 'auto' or a number in (0, 1], got {value!r}")
+    return tau
