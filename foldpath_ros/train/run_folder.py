@@ -42,7 +42,8 @@ def read_resumable(out_dir, config):
 
     Refuses a folder without ``train_state.pt`` and ``last.*`` (FileNotFoundError), an
     unreadable or foreign state file, and a ``config`` (TrainConfig) that differs from the
-    stored one outside the fields free to change on resume (ValueError).
+    stored one outside the fields free to change on resume (ValueError; a field the stored one
+    lacks counts as its default).
     """
     out_dir = Path(out_dir)
     state_path = out_dir / STATE_NAME
@@ -57,8 +58,11 @@ def read_resumable(out_dir, config):
         raise ValueError(f'{state_path}: not a {STATE_FORMAT} file')
     run_config = json.loads((out_dir / 'run_config.json').read_text())
     stored = run_config.get('train', {})
+    # A field the stored config lacks was added after the run started: the run had its
+    # default behaviour (each new field's default is the behaviour from before it existed).
+    defaults = type(config)().to_dict()
     changed = sorted(k for k, v in config.to_dict().items()
-                     if k not in RESUME_FREE and stored.get(k) != v)
+                     if k not in RESUME_FREE and stored.get(k, defaults[k]) != v)
     if changed:
         raise ValueError(f'--resume: training config differs from {out_dir}/run_config.json '
                          f'in {changed}; resume with the same settings')
