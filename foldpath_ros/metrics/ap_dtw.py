@@ -431,7 +431,7 @@ def average_precision(fscores, confidences, tau):
     if len(fscores) != len(confidences):
         raise ValueError(f'{len(fscores)} F-score matrices but {len(confidences)} '
                          'confidence vectors')
-    sample_index, query_index, scores = [], [], []
+    scores = []
     total_gt = 0
     for s, (matrix, confidence) in enumerate(zip(fscores, confidences)):
         matrix = np.asarray(matrix, dtype=np.float64)
@@ -442,8 +442,6 @@ def average_precision(fscores, confidences, tau):
         if not np.all(np.isfinite(confidence)):
             raise ValueError(f'sample {s}: non-finite confidence')
         total_gt += matrix.shape[1]
-        sample_index.extend([s] * len(confidence))
-        query_index.extend(range(len(confidence)))
         scores.extend(confidence.tolist())
     if total_gt == 0:
         return float('nan')
@@ -451,9 +449,7 @@ def average_precision(fscores, confidences, tau):
     # A sample's matches depend only on its own predictions' order, which the global
     # ranking keeps (stable sort), so each sample is matched on its own.
     flags = [greedy_true_positives(m, c, tau) for m, c in zip(fscores, confidences)]
-    true_positive = np.array([flags[sample_index[flat]][query_index[flat]] for flat in order],
-                             dtype=bool)
-    return _interpolated_ap(true_positive, total_gt)
+    return _interpolated_ap(np.concatenate(flags)[order], total_gt)
 
 
 def greedy_true_positives(matrix, confidence, tau):

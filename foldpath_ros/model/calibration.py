@@ -27,6 +27,7 @@ expert paints. Platt scaling fixes that without touching the ranking:
 import math
 
 import numpy as np
+from scipy.special import expit, logit as scipy_logit
 
 # L2 penalty of the Platt fit (on a and b): keeps a separable toy problem finite.
 RIDGE = 1e-6
@@ -54,7 +55,7 @@ def fit_platt(logits, labels):
     features = np.stack([z, np.ones_like(z)], axis=1)  # (S, 2)
     weights = np.array([1.0, 0.0])
     for _ in range(MAX_ITERATIONS):
-        p = 1.0 / (1.0 + np.exp(-features @ weights))
+        p = expit(features @ weights)
         gradient = features.T @ (p - y) + RIDGE * weights
         hessian = (features * (p * (1.0 - p))[:, None]).T @ features + RIDGE * np.eye(2)
         step = np.linalg.solve(hessian, gradient)
@@ -66,6 +67,50 @@ def fit_platt(logits, labels):
         raise ValueError(f'the confidences do not rank true strokes above false ones (Platt '
                          f'slope {a:.3g}); calibration needs a positive slope')
     return a, b
+
+
+def fit_calibration(fscores, confidences, tau=None):
+    """
+    Fit the calibration of predictions scored against their parts' expert paths.
+
+    ``fscores`` (one (N, G) F-score matrix per part) and ``confidences`` (one (N,) vector per
+    part) are what AP ranks. ``tau`` (None: auto, see the module docstring) labels the true
+    strokes (:func:`~foldpath_ros.metrics.ap_dtw.greedy_true_positives`). Returns a dict:
+    ``scale`` and ``shift`` (``a``, ``b``), the ``tau`` used, paths per part at 0.5 for each
+    ``tau`` tried and before/after calibration, true strokes and expert paths per part, the
+    counts of parts and predictions. ValueError when no ``tau`` gives both classes.
+    """
+    from foldpath_ros.metrics.ap_dtw import greedy_true_positives, TAUS_EASY
+
+    z = logit(np.concatenate(confidences))
+    parts = len(confidences)
+    expert = sum(np.shape(m)[1] for m in fscores) / parts
+    fits = {}  # tau -> (a, b, true strokes, paths per part kept at 0.5)
+    for candidate in (TAUS_EASY if tau is None else (tau,)):
+        labels = np.concatenate([greedy_true_positives(m, c, candidate)
+                                 for m, c in zip(fscores, confidences)])
+        try:
+            a, b = fit_platt(z, labels)
+        except ValueError:
+            if tau is not None:
+                raise
+            continue  # no true stroke (or no false one) at this threshold
+        fits[candidate] = (a, b, int(labels.sum()), float((a * z + b >= 0.0).sum() / parts))
+    if not fits:
+        raise ValueError('no F threshold of 0.05 ... 0.5 gives both true and false strokes to '
+                         'fit on')
+    # auto: the count closest to the expert's; a tie goes to the stricter threshold
+    chosen = min(fits, key=lambda t: (abs(fits[t][3] - expert), -t))
+    a, b, true_strokes, kept = fits[chosen]
+    return {
+        'scale': a, 'shift': b, 'tau': chosen,
+        'paths_per_part_at_0.5_by_tau': {f'{t:g}': fit[3] for t, fit in fits.items()},
+        'parts': parts, 'predictions': int(z.size),
+        'true_strokes_per_part': true_strokes / parts,
+        'expert_paths_per_part': float(expert),
+        'paths_per_part_at_0.5_before': float((z >= 0.0).sum() / parts),
+        'paths_per_part_at_0.5_after': kept,
+    }
 
 
 def fold_into_head(model, a, b):
@@ -84,8 +129,7 @@ def fold_into_head(model, a, b):
 
 def logit(confidences):
     """Return ``log(p / (1 - p))`` of confidences in (0, 1), clipped away from 0 and 1."""
-    p = np.clip(np.asarray(confidences, dtype=np.float64), 1e-12, 1.0 - 1e-12)
-    return np.log(p) - np.log1p(-p)
+    return scipy_logit(np.clip(np.asarray(confidences, dtype=np.float64), 1e-12, 1.0 - 1e-12))
 
 
-__all__ = ['fit_platt', 'fold_into_head', 'logit']
+__all__ = ['fit_calibration', 'fit_platt', 'fold_into_head', 'logit']

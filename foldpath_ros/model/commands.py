@@ -194,14 +194,11 @@ def run_calibrate(args):
     """Run ``foldpath calibrate``; returns the exit status."""
     import tempfile
 
-    import numpy as np
-
-    from foldpath_ros.metrics.ap_dtw import greedy_true_positives, TAUS_EASY
     from foldpath_ros.metrics.commands import predict_checkpoint
     from foldpath_ros.metrics.scoring import fscore_matrices, ScoreOptions
     from foldpath_ros.model.checkpoint import load_checkpoint, save_checkpoint
 
-    from .calibration import fit_platt, fold_into_head, logit
+    from .calibration import fit_calibration, fold_into_head
     from .model_set import is_model_set
 
     if is_model_set(args.checkpoint):
@@ -221,45 +218,16 @@ def run_calibrate(args):
                                                ScoreOptions(max_samples=args.max_samples))
             fscores += matrices
             confidences += values
-    z = logit(np.concatenate(confidences))
-    parts = len(confidences)
-    expert = sum(m.shape[1] for m in fscores) / parts
-    fits = {}
-    for candidate in (TAUS_EASY if tau is None else (tau,)):
-        labels = np.concatenate([greedy_true_positives(m, c, candidate)
-                                 for m, c in zip(fscores, confidences)])
-        try:
-            a, b = fit_platt(z, labels)
-        except ValueError:
-            if tau is not None:
-                raise
-            continue  # no true stroke (or no false one) at this threshold
-        kept = float((a * z + b >= 0.0).sum() / parts)
-        fits[candidate] = (a, b, labels, kept)
-    if not fits:
-        raise ValueError('no F threshold of 0.05 ... 0.5 gives both true and false strokes to '
-                         'fit on')
-    # auto: the count closest to the expert's; a tie goes to the stricter threshold
-    chosen = min(fits, key=lambda t: (abs(fits[t][3] - expert), -t))
-    a, b, labels, _ = fits[chosen]
-    calibrated = 1.0 / (1.0 + np.exp(-(a * z + b)))
-    summary = {
-        'scale': a, 'shift': b, 'tau': chosen, 'tau_option': args.tau,
-        'paths_per_part_at_0.5_by_tau': {f'{t:g}': fit[3] for t, fit in fits.items()},
-        'data': str(args.data), 'split': args.split,
-        'categories': categories, 'parts': parts, 'predictions': int(labels.size),
-        'true_strokes_per_part': float(labels.sum() / parts),
-        'expert_paths_per_part': float(expert),
-        'paths_per_part_at_0.5_before': float((np.exp(z) >= 1.0).sum() / parts),
-        'paths_per_part_at_0.5_after': float((calibrated >= 0.5).sum() / parts),
-        'calibrated_from': str(args.checkpoint),
-    }
+    fit = fit_calibration(fscores, confidences, tau)
+    summary = dict(fit, tau_option=args.tau, data=str(args.data), split=args.split,
+                   categories=categories, calibrated_from=str(args.checkpoint))
+    a, b = fit['scale'], fit['shift']
     fold_into_head(loaded.model, a, b)
     metadata = dict(loaded.metadata, confidence_calibration=summary)
     path = save_checkpoint(args.out, loaded.model, normalization_scale=loaded.normalization_scale,
                            categories=loaded.categories, metadata=metadata)
-    print(f'calibrated on {parts} {args.split} parts ({labels.size} predictions, '
-          f'{summary["true_strokes_per_part"]:.1f} true strokes at F >= {chosen:g} per part, '
+    print(f'calibrated on {fit["parts"]} {args.split} parts ({fit["predictions"]} predictions, '
+          f'{fit["true_strokes_per_part"]:.1f} true strokes at F >= {fit["tau"]:g} per part, '
           f'expert {summary["expert_paths_per_part"]:.1f}): logit -> {a:.3f} z + {b:.3f}; '
           f'paths per part at 0.5 {summary["paths_per_part_at_0.5_before"]:.1f} -> '
           f'{summary["paths_per_part_at_0.5_after"]:.1f}')
