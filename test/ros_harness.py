@@ -55,6 +55,30 @@ def spin_until_shutdown(executor, context):
             raise
 
 
+def wait_for_node(name, process, timeout=60.0):
+    """Poll the ROS graph from this process until ``name`` appears; return the names seen."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    observer = rclpy.create_node(f'observer_{uuid.uuid4().hex[:8]}', context=context)
+    seen = []
+    try:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if process.poll() is not None:
+                break
+            seen = observer.get_node_names()
+            if name in seen:
+                return seen
+            time.sleep(0.2)
+        return seen
+    finally:
+        observer.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
 class PlannerProcess:
     """A planner node in a child process, in its own namespace."""
 

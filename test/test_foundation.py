@@ -12,40 +12,16 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 import uuid
 
 import pytest
+from ros_harness import wait_for_node
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _planner_executable(prefix):
     return Path(prefix) / 'lib' / 'foldpath_ros' / 'planner'
-
-
-def _wait_for_node(name, process, timeout=60.0):
-    """Poll the ROS graph from this process until `name` appears; return the names seen."""
-    import rclpy
-    from rclpy.context import Context
-
-    context = Context()
-    rclpy.init(context=context)
-    observer = rclpy.create_node(f'observer_{uuid.uuid4().hex[:8]}', context=context)
-    seen = []
-    try:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if process.poll() is not None:
-                break
-            seen = observer.get_node_names()
-            if name in seen:
-                return seen
-            time.sleep(0.2)
-        return seen
-    finally:
-        observer.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 def _run_planner_and_interrupt(executable, model_path, env):
@@ -56,7 +32,7 @@ def _run_planner_and_interrupt(executable, model_path, env):
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True)
     try:
-        seen = _wait_for_node(node_name, process)
+        seen = wait_for_node(node_name, process)
         assert node_name in seen, (
             f'{node_name} never appeared on the graph (saw {seen}); exit={process.poll()}')
         process.send_signal(signal.SIGINT)

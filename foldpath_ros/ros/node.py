@@ -436,10 +436,21 @@ def main(args=None):
         return 0
     profile = install_writer_profile()
     try:
-        return _run(args)
+        code = _run(args)
+    except _StoppedWhileStarting:
+        code = None
     finally:
         if profile:
             os.unlink(profile)
+    if code is None:
+        # A SIGINT that interrupted an import under exec (torch's, while the model loads)
+        # leaves CPython's "unhandled KeyboardInterrupt" flag set even though _run handled
+        # it, and the interpreter would then end the process by SIGINT (status -2). The
+        # stop is clean and nothing else has started yet: end here with status 0.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+    return code
 
 
 def _run(args):
@@ -448,16 +459,16 @@ def _run(args):
         node = PlannerNode()
     except StartupError as error:
         print(f'[planner] error: {error}', file=sys.stderr, flush=True)
-        rclpy.try_shutdown()
+        _try_shutdown()
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
-        rclpy.try_shutdown()
-        return 0
+        _try_shutdown()
+        raise _StoppedWhileStarting() from None
     except Exception:  # noqa: B902 - a SIGINT mid-start invalidates the context under us
         if rclpy.ok():
             raise
-        rclpy.try_shutdown()  # stopped while starting (rclpy raises RCLError): a clean stop
-        return 0
+        _try_shutdown()  # stopped while starting (rclpy raises RCLError): a clean stop
+        raise _StoppedWhileStarting() from None
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
     try:
@@ -474,8 +485,28 @@ def _run(args):
         parallel.shutdown(terminate=True)
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
-        rclpy.try_shutdown()
+        _try_shutdown()
     return 0
+
+
+class _StoppedWhileStarting(Exception):
+    """SIGINT (or an external shutdown) before the node was up: a clean stop."""
+
+
+def _try_shutdown():
+    """
+    ``rclpy.try_shutdown()``, tolerating a SIGINT that shuts the context down meanwhile.
+
+    rclpy's signal handler shuts the default context down on SIGINT; when that lands between
+    ``try_shutdown``'s ``ok()`` check and its own ``shutdown()`` (seen in CI: a SIGINT while
+    the node imported torch at start-up), rclpy raises RCLError "rcl_shutdown already called".
+    The context is down either way, which is what a stop wants.
+    """
+    try:
+        rclpy.try_shutdown()
+    except Exception:  # noqa: B902 - rclpy's RCLError is not importable from a public module
+        if rclpy.ok():
+            raise
 
 
 def _exit_now():
