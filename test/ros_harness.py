@@ -79,6 +79,29 @@ def wait_for_node(name, process, timeout=60.0):
         rclpy.try_shutdown(context=context)
 
 
+def start_and_interrupt(command, name, env=None, delay=0.0):
+    """
+    Run ``command`` (a planner), wait for node ``name`` on the graph, ``delay`` s more, SIGINT.
+
+    Returns ``(returncode, output)`` (stdout and stderr together); kills a process still
+    running 30 s after the signal.
+    """
+    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    try:
+        seen = wait_for_node(name, process)
+        assert name in seen, (
+            f'{name} never appeared on the graph (saw {seen}); exit={process.poll()}')
+        time.sleep(delay)
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    return process.returncode, output
+
+
 class PlannerProcess:
     """A planner node in a child process, in its own namespace."""
 

@@ -9,13 +9,12 @@ SIGINT. Both installs are checked: the project virtualenv and a colcon workspace
 import os
 from pathlib import Path
 import shutil
-import signal
 import subprocess
 import sys
 import uuid
 
 import pytest
-from ros_harness import wait_for_node
+from ros_harness import start_and_interrupt
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -29,19 +28,7 @@ def _run_planner_and_interrupt(executable, model_path, env):
     node_name = f'planner_found_{uuid.uuid4().hex[:8]}'
     command = [str(executable), '--ros-args', '-r', f'__node:={node_name}',
                '-p', f'model_path:={model_path}']
-    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True)
-    try:
-        seen = wait_for_node(node_name, process)
-        assert node_name in seen, (
-            f'{node_name} never appeared on the graph (saw {seen}); exit={process.poll()}')
-        process.send_signal(signal.SIGINT)
-        output, _ = process.communicate(timeout=30)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.communicate()
-    return process.returncode, output
+    return start_and_interrupt(command, node_name, env)
 
 
 def test_ament_index_lists_package_with_executable():

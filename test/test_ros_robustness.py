@@ -10,7 +10,6 @@ publisher in another process, with and without the recipe of ``msg_docs/scanner_
 import os
 from pathlib import Path
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -22,7 +21,7 @@ from foldpath_ros.ros.messages import plan_id_of
 import numpy as np
 import pytest
 from ros_harness import (doc_section, next_stamp, PlannerClient, PlannerProcess, ReplanCaller,
-                         REPO, wait_for_node)
+                         REPO, start_and_interrupt)
 
 pytestmark = pytest.mark.slow
 
@@ -310,20 +309,10 @@ def test_startup_refuses_a_double_just_above_its_range(checkpoint):
 def test_sigint_while_the_model_loads_is_a_clean_stop(checkpoint, delay):
     """SIGINT once the node is on the graph, while it may still load torch and the model: 0."""
     name = f'planner_stop_{int(delay * 10)}'
-    process = subprocess.Popen(
+    returncode, output = start_and_interrupt(
         [sys.executable, '-m', 'foldpath_ros.ros.node', '--ros-args', '-p',
-         f'model_path:={checkpoint}', '-r', f'__node:={name}'],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        assert name in wait_for_node(name, process), process.poll()
-        time.sleep(delay)
-        process.send_signal(signal.SIGINT)
-        output, _ = process.communicate(timeout=30)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.communicate()
-    assert process.returncode == 0, output[-2000:]
+         f'model_path:={checkpoint}', '-r', f'__node:={name}'], name, delay=delay)
+    assert returncode == 0, output[-2000:]
     for text in ('RCLError', 'Traceback'):
         assert text not in output, output[-2000:]
 
