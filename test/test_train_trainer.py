@@ -100,6 +100,34 @@ def test_resume_continues_the_same_loss_curve(tmp_path):
         assert torch.allclose(tensor, weights_split[name], atol=1e-6), name
 
 
+def test_warmup_then_cosine_and_an_exact_resume_inside_the_warmup(tmp_path):
+    """``warmup_steps``: a linear climb, then the cosine to lr_min; resuming is exact.
+
+    A run stopped inside the warm-up resumes to the same losses and rates.
+    """
+    items = procedural_items(6)
+    full, split = tmp_path / 'full', tmp_path / 'split'
+    settings = {'max_steps': 8, 'warmup_steps': 4, 'lr': 2e-3, 'lr_min': 2e-7}
+    trainer(full, items, **settings).run()
+    rates = {r['step']: r['lr'] for r in read_metrics(full / 'metrics.jsonl')
+             if r['kind'] == 'train'}
+    # the rate logged at step k is the one step k + 1 uses: (k + 1) / 4 of lr while warming up
+    assert [rates[k] for k in (1, 2, 3)] == pytest.approx([1e-3, 1.5e-3, 2e-3])
+    cosine = [2e-7 + (2e-3 - 2e-7) * 0.5 * (1 + np.cos(np.pi * (k - 4) / 4))
+              for k in (4, 5, 6, 8)]
+    assert [rates[k] for k in (4, 5, 6, 8)] == pytest.approx(cosine)
+    trainer(split, items, stop_at_step=2, **settings).run()
+    trainer(split, items, resume=True, **settings).run()
+    expected, got = train_losses(full), train_losses(split)
+    assert sorted(got) == list(range(1, 9))
+    for step in expected:
+        assert got[step] == pytest.approx(expected[step], rel=1e-6, abs=1e-7), step
+    with pytest.raises(ValueError, match='warmup_steps .8. must be below'):
+        TrainConfig(max_steps=8, warmup_steps=8)
+    with pytest.raises(ValueError, match='train.warmup_steps'):
+        TrainConfig(warmup_steps=-1)
+
+
 @pytest.mark.slow
 def test_stream_resume_mid_epoch_and_workers(tmp_path):
     from foldpath_ros.data.streaming import StreamingParts

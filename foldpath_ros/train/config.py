@@ -38,6 +38,10 @@ class TrainConfig:
     # Adam learning rate, annealed by a cosine to `lr_min` over the run.
     lr: float = 3e-4
     lr_min: float = 1e-8
+    # Linear warm-up from lr / warmup_steps to lr over the first steps, then the cosine over
+    # the rest (0: the cosine from step 1). A warm start's fresh Adam moments make its first
+    # full-rate steps large; a warm-up softens that dip.
+    warmup_steps: int = 0
     weight_decay: float = 0.0
     # Max global gradient norm (0 disables clipping).
     grad_clip: float = 1.0
@@ -114,13 +118,17 @@ class TrainConfig:
             check(f'train.{name}', getattr(self, name), COUNT)
         for name in ('max_steps', 'eval_every', 'match_waypoints'):
             check(f'train.{name}', getattr(self, name), _OPTIONAL_COUNT)
-        for name in ('patience', 'workers', 'seed', 'stream_seed_start', 'heldout_seed_start'):
+        for name in ('patience', 'workers', 'seed', 'stream_seed_start', 'heldout_seed_start',
+                     'warmup_steps'):
             check(f'train.{name}', getattr(self, name), _INDEX)
         check('train.lr', self.lr, _LEARNING_RATE)
         check('train.lr_min', self.lr_min, _NON_NEGATIVE)
         if not self.lr_min <= self.lr < 1.0:  # numbers now; the rules checked the ranges
             raise ValueError(f'train.lr must be in (0, 1) and 0 <= lr_min <= lr, got '
                              f'lr={self.lr}, lr_min={self.lr_min}')
+        if self.max_steps is not None and self.warmup_steps >= self.max_steps:
+            raise ValueError(f'train.warmup_steps ({self.warmup_steps}) must be below '
+                             f'train.max_steps ({self.max_steps})')
         for name in ('weight_decay', 'grad_clip', 'checkpoint_minutes'):
             check(f'train.{name}', getattr(self, name), _NON_NEGATIVE)
         check('train.s_sampling', self.s_sampling, Rule('', 'string', choices=S_SAMPLINGS))

@@ -43,6 +43,32 @@ def step_generator(seed, step, salt=0):
 
 # --------------------------------------------------------------------------- the trainer
 
+class _WarmupCosine:
+    """LambdaLR factor: linear warm-up to 1 over ``warmup`` steps, then a cosine to ``floor``."""
+
+    def __init__(self, warmup, total, floor):
+        self.warmup, self.total, self.floor = warmup, total, floor
+
+    def __call__(self, step):
+        if step < self.warmup:
+            return (step + 1) / self.warmup
+        progress = min((step - self.warmup) / max(self.total - self.warmup, 1), 1.0)
+        return self.floor + (1.0 - self.floor) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def learning_rate_schedule(optimizer, config, total_steps):
+    """Return the run's schedule: ``train.warmup_steps`` of linear warm-up, then a cosine.
+
+    Without warm-up it is torch's CosineAnnealingLR, as every run before the warm-up existed
+    used, so their saved schedules resume unchanged.
+    """
+    if not config.warmup_steps:
+        return torch.optim.lr_scheduler.CosineAnnealingLR(
+            optimizer, T_max=max(total_steps, 1), eta_min=config.lr_min)
+    factor = _WarmupCosine(config.warmup_steps, total_steps, config.lr_min / config.lr)
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
 class Trainer:
     """
     Train a FoldPath model; see :mod:`.run_folder` for what it writes to ``out_dir``.
@@ -124,8 +150,7 @@ class Trainer:
         # the whole backward pass of the small model on a CPU.
         self.optimizer = torch.optim.Adam(trainable, lr=config.lr,
                                           weight_decay=config.weight_decay, fused=True)
-        self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
-            self.optimizer, T_max=max(self.total_steps, 1), eta_min=config.lr_min)
+        self.scheduler = learning_rate_schedule(self.optimizer, config, self.total_steps)
         self.step = 0
         self.best_heldout = math.inf
         self.evals_since_best = 0
