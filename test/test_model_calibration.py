@@ -4,7 +4,8 @@ from pathlib import Path
 
 from checkpoints import write_tiny_checkpoint
 from foldpath_ros.metrics.ap_dtw import average_precision, greedy_true_positives, TAUS_EASY
-from foldpath_ros.model.calibration import fit_platt, fold_into_head, logit
+from foldpath_ros.model.calibration import count_shift, fit_calibration, fit_platt
+from foldpath_ros.model.calibration import fold_into_head, logit
 import numpy as np
 import pytest
 
@@ -55,6 +56,32 @@ def test_folding_maps_every_logit_and_keeps_the_paths(tmp_path):
         fold_into_head(folded, 0.0, 1.0)
 
 
+def test_count_shift_keeps_the_expert_count_and_the_ranking():
+    """Auto tau: the shift makes exactly the expert's paths reach 0.5; a fixed tau: no shift."""
+    rng = np.random.default_rng(3)
+    fscores, confidences = [], []
+    for _ in range(40):  # parts of 3 expert strokes, 8 predictions: 2 good, the rest poor
+        matrix = np.zeros((8, 3))
+        matrix[0, 0], matrix[1, 1], matrix[2, 2] = 0.9, 0.8, rng.uniform(0.3, 0.6)
+        fscores.append(matrix)
+        # the third stroke's prediction ranks low, among the poor ones
+        poor = rng.uniform(0.02, 0.3, 5)
+        confidences.append(np.r_[0.6, 0.55, rng.uniform(0.05, 0.2), poor])
+    fit = fit_calibration(fscores, confidences)
+    scores = fit['scale'] * logit(np.concatenate(confidences)) + fit['shift']
+    assert fit['expert_paths_per_part'] == 3.0
+    assert fit['paths_per_part_at_0.5_after'] == (scores >= 0).sum() / 40 == 3.0
+    assert fit['paths_per_part_at_0.5_platt'] < 3.0 and fit['count_shift'] > 0
+    fixed = fit_calibration(fscores, confidences, tau=fit['tau'])
+    assert fixed['count_shift'] == 0.0
+    assert fixed['scale'] == fit['scale']
+    assert fixed['shift'] == pytest.approx(fit['shift'] - fit['count_shift'])
+    assert count_shift([3.0, 1.0, -1.0], 2) == pytest.approx(0.0)
+    assert count_shift([3.0, 1.0, -1.0], 3) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match='keep must be in'):
+        count_shift([1.0], 2)
+
+
 def test_greedy_matching_counts_a_duplicate_as_false():
     """Two predictions of one stroke: the more confident matches, the other does not."""
     matrix = np.array([[0.9, 0.1], [0.8, 0.0], [0.2, 0.6], [0.1, 0.3]])  # (4 preds, 2 GT)
@@ -86,6 +113,8 @@ def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path):
     fit = record['confidence_calibration']
     assert fit['parts'] == 4 and fit['scale'] > 0 and fit['categories'] == ['cuboids']
     assert fit['tau_option'] == 'auto' and fit['tau'] in TAUS_EASY
+    assert fit['paths_per_part_at_0.5_after'] == pytest.approx(
+        round(fit['expert_paths_per_part'] * 4) / 4)  # the count shift's exact expert count
     counts = fit['paths_per_part_at_0.5_by_tau']  # the chosen one is the expert's count's nearest
     assert abs(counts[f"{fit['tau']:g}"] - fit['expert_paths_per_part']) == min(
         abs(count - fit['expert_paths_per_part']) for count in counts.values())

@@ -101,7 +101,8 @@ def test_resume_continues_the_same_loss_curve(tmp_path):
 
 
 def test_warmup_then_cosine_and_an_exact_resume_inside_the_warmup(tmp_path):
-    """``warmup_steps``: a linear climb, then the cosine to lr_min; resuming is exact.
+    """
+    ``warmup_steps``: a linear climb, then the cosine to lr_min; resuming is exact.
 
     A run stopped inside the warm-up resumes to the same losses and rates.
     """

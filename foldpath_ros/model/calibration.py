@@ -19,6 +19,12 @@ expert paints. Platt scaling fixes that without touching the ranking:
    for precision: on shelves (model card) 0.5 kept 14.9 paths per part of the expert's 21.1
    and painted 53.6 %, 0.25 kept 18.9 and painted 63.7 %, AP 54.2 either way;
 3. fit ``p = sigmoid(a z + b)`` on the confidence logits ``z`` (:func:`fit_platt`, ``a > 0``);
+   with ``--tau auto`` then shift ``b`` so that exactly the expert's number of paths reaches
+   0.5 on the fitting parts (:func:`count_shift`): on windows and containers even the
+   loosest label (0.05) left the Platt fit keeping fewer paths than the expert (16.3 of 17.0,
+   4.0 of 5.0 per part), because the quality head scores some true strokes low; the shift
+   moves the cut down the same ranking, so AP is unchanged and the node keeps the count the
+   expert paints;
 4. fold ``a`` and ``b`` into the confidence head's last linear layer
    (:func:`fold_into_head`), so the calibrated checkpoint is an ordinary checkpoint: the
    planner, the node and ``foldpath eval`` need nothing new, and its paths and ranking (hence
@@ -69,16 +75,34 @@ def fit_platt(logits, labels):
     return a, b
 
 
-def fit_calibration(fscores, confidences, tau=None):
+def count_shift(scores, keep):
+    """
+    Return the ``shift`` after which exactly ``keep`` of ``scores`` are at or above 0.
+
+    ``scores`` (S,) finite logits, ``keep`` an integer in [1, S]: the cut goes half-way between
+    the ``keep``-th and the next highest score (ties there keep them all).
+    """
+    ordered = np.sort(np.asarray(scores, dtype=np.float64).reshape(-1))[::-1]
+    if not 1 <= keep <= ordered.size:
+        raise ValueError(f'keep must be in [1, {ordered.size}], got {keep}')
+    if keep == ordered.size:
+        return float(-ordered[-1])
+    return float(-(ordered[keep - 1] + ordered[keep]) / 2.0)
+
+
+def fit_calibration(fscores, confidences, tau=None, match_count=None):
     """
     Fit the calibration of predictions scored against their parts' expert paths.
 
     ``fscores`` (one (N, G) F-score matrix per part) and ``confidences`` (one (N,) vector per
     part) are what AP ranks. ``tau`` (None: auto, see the module docstring) labels the true
-    strokes (:func:`~foldpath_ros.metrics.ap_dtw.greedy_true_positives`). Returns a dict:
-    ``scale`` and ``shift`` (``a``, ``b``), the ``tau`` used, paths per part at 0.5 for each
-    ``tau`` tried and before/after calibration, true strokes and expert paths per part, the
-    counts of parts and predictions. ValueError when no ``tau`` gives both classes.
+    strokes (:func:`~foldpath_ros.metrics.ap_dtw.greedy_true_positives`). ``match_count``
+    (None: True with auto ``tau``, False with a given one) adds :func:`count_shift` to ``b``
+    so that the expert's number of paths reaches 0.5 on these parts. Returns a dict:
+    ``scale`` and ``shift`` (``a``, ``b``, the count shift included), the ``tau`` used, paths
+    per part at 0.5 for each ``tau`` tried and before/after calibration, the count shift and
+    the Platt fit's own count, true strokes and expert paths per part, the counts of parts and
+    predictions. ValueError when no ``tau`` gives both classes.
     """
     from foldpath_ros.metrics.ap_dtw import greedy_true_positives, TAUS_EASY
 
@@ -101,9 +125,15 @@ def fit_calibration(fscores, confidences, tau=None):
                          'fit on')
     # auto: the count closest to the expert's; a tie goes to the stricter threshold
     chosen = min(fits, key=lambda t: (abs(fits[t][3] - expert), -t))
-    a, b, true_strokes, kept = fits[chosen]
+    a, b, true_strokes, kept_platt = fits[chosen]
+    shift = 0.0
+    if match_count if match_count is not None else tau is None:
+        keep = min(max(int(round(expert * parts)), 1), z.size)
+        shift = count_shift(a * z + b, keep)
+    kept = float((a * z + b + shift >= 0.0).sum() / parts)
     return {
-        'scale': a, 'shift': b, 'tau': chosen,
+        'scale': a, 'shift': b + shift, 'tau': chosen,
+        'count_shift': shift, 'paths_per_part_at_0.5_platt': kept_platt,
         'paths_per_part_at_0.5_by_tau': {f'{t:g}': fit[3] for t, fit in fits.items()},
         'parts': parts, 'predictions': int(z.size),
         'true_strokes_per_part': true_strokes / parts,
@@ -132,4 +162,4 @@ def logit(confidences):
     return scipy_logit(np.clip(np.asarray(confidences, dtype=np.float64), 1e-12, 1.0 - 1e-12))
 
 
-__all__ = ['fit_calibration', 'fit_platt', 'fold_into_head', 'logit']
+__all__ = ['count_shift', 'fit_calibration', 'fit_platt', 'fold_into_head', 'logit']

@@ -34,7 +34,8 @@ def register(subparsers):
                            help="F-score at which a prediction is a true stroke, or 'auto' "
                            "(default): of AP_DTW_easy's thresholds 0.05 ... 0.5, the one whose "
                            "calibrated confidences keep the expert's number of paths per part "
-                           'at 0.5 on the fitting parts')
+                           'at 0.5 on the fitting parts; its shift is then moved so that '
+                           'exactly that many reach 0.5')
     calibrate.add_argument('--out', required=True, help='calibrated checkpoint to write')
     calibrate.set_defaults(func=run_calibrate)
 
@@ -221,6 +222,8 @@ def run_calibrate(args):
     fit = fit_calibration(fscores, confidences, tau)
     summary = dict(fit, tau_option=args.tau, data=str(args.data), split=args.split,
                    categories=categories, calibrated_from=str(args.checkpoint))
+    if 'confidence_calibration' in loaded.metadata:  # calibrating a calibrated model: keep it
+        summary['previous'] = loaded.metadata['confidence_calibration']
     a, b = fit['scale'], fit['shift']
     fold_into_head(loaded.model, a, b)
     metadata = dict(loaded.metadata, confidence_calibration=summary)
@@ -228,9 +231,10 @@ def run_calibrate(args):
                            categories=loaded.categories, metadata=metadata)
     print(f'calibrated on {fit["parts"]} {args.split} parts ({fit["predictions"]} predictions, '
           f'{fit["true_strokes_per_part"]:.1f} true strokes at F >= {fit["tau"]:g} per part, '
-          f'expert {summary["expert_paths_per_part"]:.1f}): logit -> {a:.3f} z + {b:.3f}; '
-          f'paths per part at 0.5 {summary["paths_per_part_at_0.5_before"]:.1f} -> '
-          f'{summary["paths_per_part_at_0.5_after"]:.1f}')
+          f'expert {summary["expert_paths_per_part"]:.1f}): logit -> {a:.3f} z + {b:.3f} '
+          f'(count shift {fit["count_shift"]:+.3f}); paths per part at 0.5 '
+          f'{summary["paths_per_part_at_0.5_before"]:.1f} -> Platt '
+          f'{fit["paths_per_part_at_0.5_platt"]:.1f} -> {fit["paths_per_part_at_0.5_after"]:.1f}')
     print(f'wrote {path}')
     return 0
 

@@ -57,7 +57,8 @@ class _WarmupCosine:
 
 
 def learning_rate_schedule(optimizer, config, total_steps):
-    """Return the run's schedule: ``train.warmup_steps`` of linear warm-up, then a cosine.
+    """
+    Return the run's schedule: ``train.warmup_steps`` of linear warm-up, then a cosine.
 
     Without warm-up it is torch's CosineAnnealingLR, as every run before the warm-up existed
     used, so their saved schedules resume unchanged.
