@@ -39,8 +39,9 @@ class TrainConfig:
     lr: float = 3e-4
     lr_min: float = 1e-8
     # Linear warm-up from lr / warmup_steps to lr over the first steps, then the cosine over
-    # the rest (0: the cosine from step 1). A warm start's fresh Adam moments make its first
-    # full-rate steps large; a warm-up softens that dip.
+    # the rest (0: the cosine from step 1), against the large first steps of a warm start's
+    # fresh Adam moments. (Measured on a shelves warm start: 200 steps did not remove the
+    # restart dip of the held-out curve; see the model card.)
     warmup_steps: int = 0
     weight_decay: float = 0.0
     # Max global gradient norm (0 disables clipping).
