@@ -89,15 +89,13 @@ def test_old_state_resumes_to_the_end_as_the_old_code_did(tmp_path):
 
     weights = load_file(str(run / 'last.safetensors'))
     assert sorted(weights) == sorted(expected['weight_sums'])
-    checked = 0
+    # An in_proj_bias is a third the attention's key bias, whose true gradient is zero (softmax
+    # ignores a shift shared by all keys): Adam turns its float-level gradient noise into steps
+    # of about lr, which differ between hosts (3e-5 on one, under 1e-5 on those before). The
+    # losses above and every other tensor check the resume.
+    noisy = [name for name in expected['weight_sums'] if name.endswith('in_proj_bias')]
+    assert len(noisy) == 2  # the decoder layer's self- and cross-attention
     for name, total in expected['weight_sums'].items():
-        if name.endswith('in_proj_bias'):
-            # A third of it is the attention's key bias, whose true gradient is zero (softmax
-            # ignores a shift shared by all keys): Adam turns its float-level gradient noise
-            # into steps of about lr, which differ between hosts (3e-5 on one, under 1e-5 on
-            # those before). The losses above and every other tensor check the resume.
-            continue
-        got = float(weights[name].double().sum())
-        assert got == pytest.approx(total, rel=1e-4, abs=1e-5), name
-        checked += 1
-    assert checked >= len(expected['weight_sums']) - 4
+        if name not in noisy:
+            got = float(weights[name].double().sum())
+            assert got == pytest.approx(total, rel=1e-4, abs=1e-5), name

@@ -90,15 +90,15 @@ def count_shift(scores, keep):
     return float(-(ordered[keep - 1] + ordered[keep]) / 2.0)
 
 
-def fit_calibration(fscores, confidences, tau=None, match_count=None):
+def fit_calibration(fscores, confidences, tau=None):
     """
     Fit the calibration of predictions scored against their parts' expert paths.
 
     ``fscores`` (one (N, G) F-score matrix per part) and ``confidences`` (one (N,) vector per
     part) are what AP ranks. ``tau`` (None: auto, see the module docstring) labels the true
-    strokes (:func:`~foldpath_ros.metrics.ap_dtw.greedy_true_positives`). ``match_count``
-    (None: True with auto ``tau``, False with a given one) adds :func:`count_shift` to ``b``
-    so that the expert's number of paths reaches 0.5 on these parts. Returns a dict:
+    strokes (:func:`~foldpath_ros.metrics.ap_dtw.greedy_true_positives`); with auto ``tau``
+    :func:`count_shift` is added to ``b`` so that the expert's number of paths reaches 0.5 on
+    these parts (a given ``tau`` keeps Platt's own ``b``). Returns a dict:
     ``scale`` and ``shift`` (``a``, ``b``, the count shift included), the ``tau`` used, paths
     per part at 0.5 for each ``tau`` tried and before/after calibration, the count shift and
     the Platt fit's own count, true strokes and expert paths per part, the counts of parts and
@@ -127,7 +127,7 @@ def fit_calibration(fscores, confidences, tau=None, match_count=None):
     chosen = min(fits, key=lambda t: (abs(fits[t][3] - expert), -t))
     a, b, true_strokes, kept_platt = fits[chosen]
     shift = 0.0
-    if match_count if match_count is not None else tau is None:
+    if tau is None:
         keep = min(max(int(round(expert * parts)), 1), z.size)
         shift = count_shift(a * z + b, keep)
     kept = float((a * z + b + shift >= 0.0).sum() / parts)
