@@ -3,7 +3,7 @@
 import math
 
 from foldpath_ros.execution import retime_path, RetimeError, RetimeLimits, SPRAY_SPEED_BAND
-from hypothesis import given, HealthCheck, settings, strategies as st
+from hypothesis import example, given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
 
@@ -315,6 +315,34 @@ def random_path(generator, count, largest_bend, largest_turn, shortest, longest)
     return np.concatenate([np.asarray(positions), np.asarray(directions)], axis=1)
 
 
+# Hypothesis found this one: a slow, sharp turn of the spray direction, where the arc-length
+# map's slope is 4 % off inside one grid interval; the sampled angular acceleration was
+# 31.9 rad/s^2 while the rates at the samples said 28.8.
+SLOW_SHARP_TURN = np.array([
+    [0, 0, 0, -0.0901676617, -0.984286057, -0.151824736],
+    [-0.00134803238, -0.00330762567, -0.00629645963, -0.0716296809, -0.989116253, 0.128523253],
+    [-0.000210950503, -0.0117559654, -0.0258124604, -0.0608103794, -0.949646201, -0.30736654],
+    [-0.00531786222, -0.0162510247, -0.037267705, -0.0222737197, -0.91748913, 0.397136723],
+    [-0.0218887365, -0.0423015814, -0.0253865534, -0.236210607, -0.965828023, -0.106680738],
+    [-0.0476705656, -0.0498920297, -0.000897390699, -0.354428074, -0.934181033, 0.0410674866],
+    [-0.0660830738, -0.077191892, -0.0194119422, -0.135643748, -0.984761956, -0.108833195],
+    [-0.0752232309, -0.0876019611, -0.0316101915, -0.168620552, -0.981623885, 0.0893401196],
+    [-0.0861093854, -0.0715764844, -0.0533498852, -0.696232019, -0.702923934, 0.145461055],
+    [-0.0725219405, -0.0692947023, -0.0604062961, -0.779034658, -0.624229665, 0.0586713492],
+    [-0.0764986578, -0.0672451126, -0.0543099323, -0.280153681, -0.778751099, 0.561302629],
+    [-0.0900803582, -0.0582403507, -0.0609886952, -0.298802988, -0.697087851, 0.651755554],
+    [-0.0915306299, -0.0584095995, -0.0615229572, 0.109195282, -0.977952813, 0.178001928],
+    [-0.0865016499, -0.0778294116, -0.045012189, 0.0239406532, -0.993962518, -0.107076408],
+    [-0.110599737, -0.0680308592, -0.0193142172, 0.307329692, -0.809712161, -0.49991467],
+    [-0.119767461, -0.0911196683, -0.00170972255, -0.120634298, -0.972574268, -0.198863419],
+    [-0.116275204, -0.0618121921, 0.0236358068, 0.485113569, -0.864340178, 0.132592922],
+    [-0.112660918, -0.0324715604, 0.0444685489, 0.269328926, -0.960052515, 0.0759018932],
+    [-0.111536578, -0.0282683124, 0.0452424847, 0.497610775, -0.867372272, 0.0069899003],
+    [-0.0950760278, -0.00672817006, 0.0454907411, 0.0904816125, -0.85523844, -0.510274719],
+    [-0.098587321, -0.00264334792, 0.0550343036, -0.425819904, -0.461757467, -0.778111464],
+])
+
+
 @st.composite
 def random_paths(draw):
     """Random paths: 2-40 poses, 1-40 mm steps, bends and direction turns up to 150/45 deg."""
@@ -328,6 +356,7 @@ def random_paths(draw):
 @settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(path=random_paths(), speed=st.sampled_from([0.1, 0.3, 0.6]),
        overtravel=st.sampled_from([0.0, 0.02]))
+@example(path=SLOW_SHARP_TURN, speed=0.3, overtravel=0.0)
 def test_random_paths_never_give_a_violating_or_non_finite_trajectory(path, speed, overtravel):
     limits = RetimeLimits(spray_speed=speed, overtravel=overtravel)
     try:

@@ -133,9 +133,20 @@ def _finite_difference_maxima(positions, directions, angular_velocities, dt):
     speed = row_norms(d1).max() / dt
     accel = row_norms(d2).max() / dt ** 2
     jerk = row_norms(d3).max() / dt ** 3
-    chord = row_norms(np.diff(directions, axis=0))
-    omega = (2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0))).max(initial=0.0) / dt
-    alpha = row_norms(np.diff(angular_velocities, axis=0)).max(initial=0.0) / dt
+    chord = row_norms(np.diff(directions, axis=0))  # (K-1,)
+    angle = 2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0))  # (K-1,) rad per sample
+    omega = angle.max(initial=0.0) / dt
+    # The rotation between consecutive samples as a vector (axis times angle): its change is
+    # what the robot is asked to do, whatever the exactness of the arc-length map. The
+    # analytic rates at the samples assume an exact map; where |dp/du| varies fast inside one
+    # grid interval the map's slope is a few per cent off (a slow, sharp turn of direction),
+    # so both are checked.
+    cross = np.cross(directions[:-1], directions[1:])  # (K-1, 3), |.| = sin(angle)
+    sine = row_norms(cross)
+    ratio = np.where(sine > 1e-12, angle / np.maximum(sine, 1e-300), 1.0)
+    sampled_rates = cross * (ratio / dt)[:, None]  # (K-1, 3) rad/s
+    alpha = max(row_norms(np.diff(angular_velocities, axis=0)).max(initial=0.0),
+                row_norms(np.diff(sampled_rates, axis=0)).max(initial=0.0)) / dt
     return float(speed), float(accel), float(jerk), float(omega), float(alpha)
 
 
