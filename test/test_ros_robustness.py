@@ -420,7 +420,9 @@ def test_replan_answered_within_the_bound_during_a_burst(small_random, part_poin
             client.publish(_cloud(part_points))
             time.sleep(0.25)
         thread.join()
-        values = client.diagnostics(lambda v: 'last retime ms' in v)
+        # The client works through every output of eleven plans on one Python thread before
+        # it sees the newest diagnostics: on a loaded 2-core host that took over 10 s once.
+        values = client.diagnostics(lambda v: 'last retime ms' in v, timeout=30.0)
     finally:
         if caller is not None:
             caller.close()
