@@ -408,6 +408,48 @@ def test_init_warm_starts_from_a_checkpoint(tmp_path, capsys):
     assert 'missing' in capsys.readouterr().err
 
 
+def test_init_with_another_query_count_keeps_the_trained_queries(tmp_path):
+    """--init into more (or fewer) queries: trained ones kept, added ones near copies, trains."""
+    from foldpath_ros.model.checkpoint import save_checkpoint
+    from foldpath_ros.model.foldpath import build_model
+    from foldpath_ros.train.trainer import QUERY_COPY_NOISE
+
+    torch.manual_seed(7)
+    source = save_checkpoint(tmp_path / 'source', build_model(model_config_from_dict(TINY)),
+                             normalization_scale=1.0, categories=['cuboids'],
+                             metadata={'step': 5, 'samples_seen': 10})
+    trained = load_checkpoint(source).model.state_dict()
+    items = [box_sample()] * 2
+    config = trainer(tmp_path / 'cfg', items).config
+
+    def started(out, **changes):
+        return Trainer(model_config_from_dict(dict(TINY, **changes)), config, tmp_path / out,
+                       MapData(items, config, 0, 1), [], 1.0, ['cuboids'], progress=False,
+                       init_from=source)
+
+    grown = started('grown', num_queries=7)
+    queries = grown.model.state_dict()['decoder.queries']
+    old = trained['decoder.queries']
+    assert queries.shape == (7, old.shape[1])
+    torch.testing.assert_close(queries[:4], old, rtol=0, atol=0)
+    spread = QUERY_COPY_NOISE * float(old.std())
+    for k in range(3):  # query 4 + k copies query k, off by noise of the stated size
+        offset = (queries[4 + k] - old[k]).abs()
+        assert 0 < float(offset.max()) < 6 * spread
+    # Every other weight is the checkpoint's, unchanged.
+    for name, value in grown.model.state_dict().items():
+        if name != 'decoder.queries':
+            torch.testing.assert_close(value, trained[name], rtol=0, atol=0)
+    assert grown.init_from['num_queries'] == 4
+    grown.run()
+    assert load_checkpoint(tmp_path / 'grown' / 'last').config.num_queries == 7
+    shrunk = started('shrunk', num_queries=2)
+    torch.testing.assert_close(shrunk.model.state_dict()['decoder.queries'], old[:2])
+    # Only the query count may differ; a second difference is refused, naming both.
+    with pytest.raises(ValueError, match='architecture differs .*num_queries, width'):
+        started('both', num_queries=7, width=16)
+
+
 def test_canonical_pose_turns_training_and_heldout_items(tmp_path):
     """With train.canonical_pose every sample and held-out part is seen in the canonical yaw."""
     from foldpath_ros.data.canonical import canonical_yaw, rotate_poses, rotation_z

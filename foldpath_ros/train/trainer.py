@@ -41,6 +41,32 @@ def step_generator(seed, step, salt=0):
     return torch.Generator().manual_seed(int(mixed[0] % (2 ** 63)))
 
 
+# The decoder's learned queries: the one weight whose shape follows model.num_queries.
+QUERIES = 'decoder.queries'
+# Spread of a grown query around the trained query it copies, relative to the queries' std.
+QUERY_COPY_NOISE = 0.1
+
+
+def resized_queries(queries, count, seed):
+    """
+    Return trained queries ``(N, C)`` resized to ``(count, C)`` for a warm start.
+
+    The first ``min(N, count)`` are kept; each added query ``N + k`` is a copy of query
+    ``k mod N`` plus Gaussian noise of :data:`QUERY_COPY_NOISE` times the queries' std
+    (seeded by ``seed``): it starts where a trained query predicts a stroke, and the set
+    matching drives the copy and its original apart (identical queries would give identical
+    outputs, so the noise breaks the tie).
+    """
+    queries = queries.detach()
+    if count <= len(queries):
+        return queries[:count].clone()
+    generator = torch.Generator().manual_seed(int(seed))
+    source = queries[torch.arange(count - len(queries)) % len(queries)]
+    noise = torch.randn(source.shape, generator=generator, dtype=queries.dtype)
+    added = source + QUERY_COPY_NOISE * float(queries.std()) * noise
+    return torch.cat([queries, added.to(queries.device)])
+
+
 # --------------------------------------------------------------------------- the trainer
 
 class _WarmupCosine:
@@ -110,7 +136,8 @@ class Trainer:
 
         ``init_from`` (a checkpoint of the same architecture and normalisation scale) starts a
         new run from its weights, with a fresh optimizer and schedule (a warm start; a resumed
-        run ignores it: its weights are in its own state).
+        run ignores it: its weights are in its own state). Its ``num_queries`` may differ:
+        the learned queries are resized (:func:`resized_queries`).
         """
         from foldpath_ros.model.foldpath import FoldPath
 
@@ -172,14 +199,16 @@ class Trainer:
             self.net = DistributedDataParallel(
                 self.net, device_ids=None if self.dist.device == 'cpu' else [self.dist.device])
 
-    def _load_weights(self, path, what, same_scale):
+    def _load_weights(self, path, what, same_scale, other_query_count=False):
         """
         Load checkpoint ``path`` into ``self.model``; return its LoadedCheckpoint.
 
         One loader for warm starts and resumes: ``foldpath_ros.model.checkpoint``'s (strict
         weights, shapes and dtypes checked). Another architecture is refused, naming the
         fields that differ, and so is another normalisation scale when ``same_scale``;
-        ``what`` starts the error messages.
+        ``what`` starts the error messages. With ``other_query_count`` (warm starts) a
+        checkpoint that differs only in ``num_queries`` is taken, its learned queries resized
+        by :func:`resized_queries`.
         """
         from foldpath_ros.model.checkpoint import load_checkpoint
         from foldpath_ros.model.config import model_config_to_dict
@@ -187,9 +216,9 @@ class Trainer:
         loaded = load_checkpoint(path)
         ours, theirs = model_config_to_dict(self.model_config), model_config_to_dict(
             loaded.config)
-        if ours != theirs:
-            differ = sorted(key for key in set(ours) | set(theirs)
-                            if ours.get(key) != theirs.get(key))
+        differ = sorted(key for key in set(ours) | set(theirs)
+                        if ours.get(key) != theirs.get(key))
+        if differ and not (other_query_count and differ == ['num_queries']):
             raise ValueError(f'{what}: its architecture differs from this run in '
                              f'{", ".join(differ)}')
         if same_scale and not math.isclose(loaded.normalization_scale,
@@ -197,15 +226,22 @@ class Trainer:
             raise ValueError(f'{what}: normalization_scale {loaded.normalization_scale} '
                              f'differs from this run, {self.normalization_scale} (the weights are '
                              'tied to it)')
-        self.model.load_state_dict(loaded.model.state_dict())
+        state = loaded.model.state_dict()
+        if differ:
+            state[QUERIES] = resized_queries(state[QUERIES], self.model_config.num_queries,
+                                             self.config.seed)
+        self.model.load_state_dict(state)
         return loaded
 
     def _warm_start(self, path):
         """Start from the weights of checkpoint ``path`` (same architecture and scale)."""
-        loaded = self._load_weights(path, f'--init {path}', same_scale=True)
+        loaded = self._load_weights(path, f'--init {path}', same_scale=True,
+                                    other_query_count=True)
         self.init_from = {'path': str(path),
                           'samples_seen': loaded.metadata.get('samples_seen'),
                           'step': loaded.metadata.get('step')}
+        if loaded.config.num_queries != self.model_config.num_queries:
+            self.init_from['num_queries'] = loaded.config.num_queries
 
     # ------------------------------------------------------------------ run folder
 
