@@ -110,6 +110,54 @@ def test_coverage_retimes_predictions_through_the_planner_low_pass(dataset, tmp_
     assert coverage['0.015'] > coverage['0'] + 20.0, coverage
 
 
+def test_coverage_retimes_with_the_limits_given(dataset, tmp_path, capsys):
+    """
+    A wobble the low-pass keeps slows the gun below its band at the default jerk limit.
+
+    The expert's paths with a 3 mm, 6 cm sideways wobble (in the face, about 0.9 mm after the
+    planner's low-pass) need about 1,000 m/s^3 of jerk per (m/s)^3: at 20 m/s^3 the retimer
+    slows them to about 0.24 m/s, off the spraying band, at 100 it keeps 0.3 m/s.
+    """
+    for name in paintnet.read_split(dataset, 'cuboids', 'test'):
+        paths = []
+        for path in paintnet.read_sample(dataset / 'cuboids' / name).paths:
+            path = np.asarray(path, dtype=np.float64)
+            dense = paintnet_dense(path, 0.004)
+            tangent = np.gradient(dense[:, :3], axis=0)
+            tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+            side = np.cross(dense[:, 3:], tangent)  # in the face, across the pass
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(
+                np.diff(dense[:, :3], axis=0), axis=1))])
+            dense[:, :3] += 3e-3 * np.sin(2 * np.pi * arc / 0.06)[:, None] * side
+            paths.append(dense)
+        layout.write_prediction(tmp_path / 'pred', 'cuboids', name, paths,
+                                np.full(len(paths), 0.9))
+    coverage = {}
+    for limits in ([], ['--retime', 'max_jerk=100']):
+        out = tmp_path / f'report_{len(limits)}'
+        assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
+                     '--out', str(out), '--no-progress', '--no-figures', '--max-samples', '1']
+                    + limits) == 0
+        coverage[len(limits)] = read_report(out)['coverage']
+        settings = json.loads((out / 'report.json').read_text())['settings']
+        assert settings['retime_limits']['max_jerk'] == (100.0 if limits else 20.0)
+        assert settings['retime_limits']['spray_speed'] == 0.3
+    assert coverage[2] > coverage[0] + 10.0, coverage
+    for bad, message in (('max_jerks=1', 'KEY one of'), ('max_jerk', 'KEY=VALUE'),
+                         ('max_jerk=fast', 'not a number'), ('max_jerk=-1', 'max_jerk')):
+        assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
+                     '--out', str(tmp_path / 'bad'), '--no-progress', '--retime', bad]) == 1
+        assert message in capsys.readouterr().err
+
+
+def paintnet_dense(path, spacing):
+    """Return ``path`` resampled by arc length every ``spacing`` m (a network-like path)."""
+    from foldpath_ros.data.sampling import arc_length, resample_path
+
+    count = max(int(np.ceil(arc_length(path[:, :3])[-1] / spacing)) + 1, 2)
+    return resample_path(path, np.linspace(-1.0, 1.0, count))
+
+
 def test_dropping_paths_lowers_ap_and_coverage_as_predicted(dataset, tmp_path):
     kept, total = write_gt_as_predictions(dataset, tmp_path / 'pred', keep=lambda k: k % 2 == 0)
     assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),

@@ -15,6 +15,7 @@ reports side by side (FoldPath beside its baselines).
 Both ``eval`` and ``score`` write ``report.md``, ``report.json`` and ``figures/*.png``
 (:mod:`.report`).
 """
+import dataclasses
 import math
 from pathlib import Path
 
@@ -42,6 +43,10 @@ def _add_scoring_arguments(parser):
                         'onto a 20,000-point scan of the part, by at most this (m), before '
                         "scoring, as the planner does (default 0.03, the planner's; 0: score "
                         'the predictions as they are, the paper)')
+    parser.add_argument('--retime', action='append', default=[], metavar='KEY=VALUE',
+                        help='a retimer limit for the coverage simulation, for the expert '
+                        "paths and the predictions alike (a RetimeLimits field, e.g. "
+                        "max_jerk=60; default: the planner's defaults), repeatable")
     parser.add_argument('--workers', type=int, default=1,
                         help='processes for the DTW F-scores (default 1)')
     parser.add_argument('--no-figures', action='store_true', help='write no PNG figures')
@@ -136,6 +141,25 @@ def _check_counts(args):
         raise ValueError(f'--batch-size must be >= 1, got {args.batch_size}')
 
 
+def _retime_limits(args):
+    """Return the RetimeLimits of the ``--retime KEY=VALUE`` options (defaults elsewhere)."""
+    from foldpath_ros.execution import RetimeLimits
+
+    names = [f.name for f in dataclasses.fields(RetimeLimits)]
+    values = {}
+    for assignment in getattr(args, 'retime', None) or []:
+        key, sep, text = assignment.partition('=')
+        key = key.strip()
+        if not sep or key not in names:
+            raise ValueError(f'--retime expects KEY=VALUE with KEY one of {", ".join(names)}, '
+                             f'got {assignment!r}')
+        try:
+            values[key] = float(text)
+        except ValueError:
+            raise ValueError(f'--retime {assignment!r}: {text!r} is not a number') from None
+    return RetimeLimits(**values)
+
+
 def _categories(args):
     from foldpath_ros.metrics.scoring import categories_present
     present = categories_present(args.data, args.split)
@@ -159,7 +183,8 @@ def _score_and_report(args, pred_dir, method, extra_settings):
     options = ScoreOptions(confidence_threshold=args.confidence_threshold,
                            coverage=not args.no_coverage,
                            coverage_samples=args.coverage_samples, workers=args.workers,
-                           max_samples=args.max_samples, **planner_like)
+                           max_samples=args.max_samples, retime_limits=_retime_limits(args),
+                           **planner_like)
     categories = _categories(args)
     summaries, samples = score_predictions(pred_dir, args.data, args.split, categories,
                                            options, _progress(args))
@@ -169,7 +194,8 @@ def _score_and_report(args, pred_dir, method, extra_settings):
                     confidence_threshold=options.confidence_threshold,
                     coverage=options.coverage, coverage_samples=options.coverage_samples,
                     max_samples=options.max_samples, path_smoothing_m=options.path_smoothing,
-                    surface_snap_m=options.surface_snap)
+                    surface_snap_m=options.surface_snap,
+                    retime_limits=dataclasses.asdict(options.retime_limits))
     files = write_report(args.out, summaries, samples, method, settings,
                          figures=not args.no_figures)
     print(markdown_table(summaries, method))

@@ -22,17 +22,17 @@ For each category of the data set, for the samples of a split (``test`` by defau
   such samples is reported.
 - Coverage (:mod:`.coverage`): per sample, the expert paths and the predictions above the
   threshold (the predictions low-pass filtered first, ``path_smoothing``, as the planner
-  does before it retimes), each retimed with default limits
-  (:func:`foldpath_ros.execution.retime_all`: one retry with a relaxed deviation bound;
-  predicted paths that still cannot be retimed paint nothing and are counted as
-  ``retime_skipped``) and simulated on the part's mesh; coverage % and thickness CV averaged
-  over samples.
+  does before it retimes), each retimed with the same limits, the planner's defaults unless
+  ``retime_limits`` says otherwise (:func:`foldpath_ros.execution.retime_all`: one retry
+  with a relaxed deviation bound; predicted paths that still cannot be retimed paint nothing
+  and are counted as ``retime_skipped``) and simulated on the part's mesh; coverage % and
+  thickness CV averaged over samples.
 """
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from foldpath_ros.checks import setting, validate
-from foldpath_ros.execution import retime_all, smooth_path
+from foldpath_ros.execution import retime_all, RetimeLimits, smooth_path
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.surface_snap import (DEFAULT_MAX_OFFSET, ScannedSurface,
                                                  snap_to_surface)
@@ -65,6 +65,9 @@ class ScoreOptions:
                                     'category (None: all)', 0, kind='int')
     # The spray model for coverage.
     spray_model: paint.SprayModel = field(default_factory=paint.SprayModel)
+    # The limits both the expert paths and the predictions are retimed with for coverage
+    # (the planner's defaults unless given).
+    retime_limits: RetimeLimits = field(default_factory=RetimeLimits)
     workers: int = setting(1, 'Worker processes for the DTW F-scores', 1)
     max_samples: int = setting(None, 'At most this many samples per category (None: the whole '
                                'split)', 0, kind='int')
@@ -238,9 +241,10 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         keep_detail = index < options.keep_samples
         if do_coverage:
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
-            reference_traj, _ = retime_all(sample.paths)
+            reference_traj, _ = retime_all(sample.paths, options.retime_limits)
             predicted_traj, skipped = retime_all(
-                [smooth_path(prediction.paths[k], options.path_smoothing) for k in keep])
+                [smooth_path(prediction.paths[k], options.path_smoothing) for k in keep],
+                options.retime_limits)
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
