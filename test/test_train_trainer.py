@@ -408,6 +408,59 @@ def test_init_warm_starts_from_a_checkpoint(tmp_path, capsys):
     assert 'missing' in capsys.readouterr().err
 
 
+def test_a_signal_to_the_whole_run_stops_it_cleanly_with_data_workers(tmp_path):
+    """
+    SIGTERM to the run's process group (systemctl stop, pkill -f; Ctrl-C sends SIGINT so).
+
+    The data workers leave the signal to the trainer, which stops at the step's end, saves
+    and exits 0; the run resumes from there. (Before, a worker died of it and the main
+    process crashed with "DataLoader worker ... is killed by signal".)
+    """
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import yaml
+
+    preset = tmp_path / 'tiny.yaml'
+    preset.write_text(yaml.safe_dump({'model': TINY, 'train': {
+        'batch_size': 2, 'max_steps': 100_000, 'stream_epoch_size': 64, 'log_every': 1,
+        'heldout_size': 1, 't_min': 8, 't_max': 16, 'workers': 1, 'lr': 1e-3,
+        'checkpoint_every': 100_000, 'checkpoint_minutes': 0.0}}))
+    out = tmp_path / 'run'
+    command = [sys.executable, '-m', 'foldpath_ros.cli', 'train', '--config', str(preset),
+               '--data', 'stream', '--out', str(out), '--categories', 'cuboids',
+               '--no-progress', '--threads', '1', '--set', 'centre=surface']
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        metrics = out / 'metrics.jsonl'
+        while time.monotonic() < deadline and process.poll() is None:
+            if metrics.is_file() and sum(1 for record in read_metrics(metrics)
+                                         if record['kind'] == 'train') >= 3:
+                break
+            time.sleep(0.2)
+        assert process.poll() is None, process.communicate()[0]
+        os.killpg(process.pid, signal.SIGTERM)
+        output = process.communicate(timeout=60)[0]
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert process.returncode == 0, output
+    assert '(signal)' in output and 'killed by signal' not in output, output
+    step = torch.load(out / 'train_state.pt', weights_only=True)['step']
+    assert step >= 3 and load_checkpoint(out / 'last').metadata['step'] == step
+    resumed = subprocess.run([sys.executable, '-m', 'foldpath_ros.cli', 'train', '--out',
+                              str(out), '--resume', '--no-progress', '--threads', '1',
+                              '--stop-at-step', str(step + 1)],
+                             capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert load_checkpoint(out / 'last').metadata['step'] == step + 1
+
+
 def test_init_with_another_query_count_keeps_the_trained_queries(tmp_path):
     """--init into more (or fewer) queries: trained ones kept, added ones near copies, trains."""
     from foldpath_ros.model.checkpoint import save_checkpoint

@@ -8,6 +8,7 @@ step is the same whatever the world size); streaming datasets shard by rank them
 (:class:`StreamWindow`). :func:`collate` stacks items for the network.
 """
 import itertools
+import signal
 
 import numpy as np
 import torch
@@ -24,6 +25,18 @@ def collate(items):
 
 def _identity_collate(items):
     return items
+
+
+def _leave_stop_signals_to_the_trainer(_worker_id):
+    """
+    Ignore SIGINT and SIGTERM in a DataLoader worker (its worker_init_fn).
+
+    Ctrl-C reaches the whole foreground process group and ``systemctl stop`` (or ``pkill -f``)
+    every process of the run; a worker that died of it would crash the main process before it
+    saved, instead of letting the trainer's handler stop at the step's end and save.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 class MapData:
@@ -53,7 +66,8 @@ class MapData:
         indices = indices[skip * self.local_batch:]
         loader = DataLoader(self.dataset, batch_size=self.local_batch, sampler=indices,
                             collate_fn=_identity_collate, num_workers=self.config.workers,
-                            drop_last=True, persistent_workers=False)
+                            drop_last=True, persistent_workers=False,
+                            worker_init_fn=_leave_stop_signals_to_the_trainer)
         yield from loader
 
 
@@ -106,7 +120,8 @@ class StreamData:
         window = StreamWindow(self.stream, start, count, self.rank, self.world)
         loader = DataLoader(window, batch_size=None, collate_fn=_identity_collate,
                             num_workers=self.config.workers,
-                            prefetch_factor=4 * self.local_batch if self.config.workers else None)
+                            prefetch_factor=4 * self.local_batch if self.config.workers else None,
+                            worker_init_fn=_leave_stop_signals_to_the_trainer)
         items = iter(loader)
         while True:
             batch = list(itertools.islice(items, self.local_batch))
