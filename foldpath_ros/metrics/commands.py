@@ -45,7 +45,7 @@ def _add_scoring_arguments(parser):
                         'the predictions as they are, the paper)')
     parser.add_argument('--retime', action='append', default=[], metavar='KEY=VALUE',
                         help='a retimer limit for the coverage simulation, for the expert '
-                        "paths and the predictions alike (a RetimeLimits field, e.g. "
+                        'paths and the predictions alike (a RetimeLimits field, e.g. '
                         "max_jerk=60; default: the planner's defaults), repeatable")
     parser.add_argument('--workers', type=int, default=1,
                         help='processes for the DTW F-scores (default 1)')
