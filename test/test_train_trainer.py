@@ -462,7 +462,7 @@ def test_a_signal_to_the_whole_run_stops_it_cleanly_with_data_workers(tmp_path):
 
 
 def test_init_with_another_query_count_keeps_the_trained_queries(tmp_path):
-    """--init into more (or fewer) queries: trained ones kept, added ones near copies, trains."""
+    """--init into more queries: trained ones kept, added ones near copies, trains; not fewer."""
     from foldpath_ros.model.checkpoint import save_checkpoint
     from foldpath_ros.model.foldpath import build_model
     from foldpath_ros.train.trainer import QUERY_COPY_NOISE
@@ -496,8 +496,9 @@ def test_init_with_another_query_count_keeps_the_trained_queries(tmp_path):
     assert grown.init_from['num_queries'] == 4
     grown.run()
     assert load_checkpoint(tmp_path / 'grown' / 'last').config.num_queries == 7
-    shrunk = started('shrunk', num_queries=2)
-    torch.testing.assert_close(shrunk.model.state_dict()['decoder.queries'], old[:2])
+    # Dropping trained queries is refused, naming both counts.
+    with pytest.raises(ValueError, match='has 4 queries, this run 2'):
+        started('shrunk', num_queries=2)
     # Only the query count may differ; a second difference is refused, naming both.
     with pytest.raises(ValueError, match='architecture differs .*num_queries, width'):
         started('both', num_queries=7, width=16)

@@ -51,15 +51,20 @@ def resized_queries(queries, count, seed):
     """
     Return trained queries ``(N, C)`` resized to ``(count, C)`` for a warm start.
 
-    The first ``min(N, count)`` are kept; each added query ``N + k`` is a copy of query
-    ``k mod N`` plus Gaussian noise of :data:`QUERY_COPY_NOISE` times the queries' std
-    (seeded by ``seed``): it starts where a trained query predicts a stroke, and the set
-    matching drives the copy and its original apart (identical queries would give identical
-    outputs, so the noise breaks the tie).
+    The ``N`` trained queries are kept (``count`` below ``N`` is refused: a fine-tune that
+    dropped trained queries would lose strokes silently); each added query ``N + k`` is a copy
+    of query ``k mod N`` plus Gaussian noise of :data:`QUERY_COPY_NOISE` times the queries' std
+    (seeded by ``seed``), so that it starts where a trained query predicts a stroke and the
+    noise breaks the tie between identical outputs. Measured on shelves (issue 12, ninth
+    session): 3,000 steps at 5e-5 did not drive copies and originals apart, and the 48-query
+    model predicted duplicates.
     """
     queries = queries.detach()
-    if count <= len(queries):
-        return queries[:count].clone()
+    if count < len(queries):
+        raise ValueError(f'--init: the checkpoint has {len(queries)} queries, this run '
+                         f'{count}; a warm start may add queries, not drop trained ones')
+    if count == len(queries):
+        return queries.clone()
     generator = torch.Generator().manual_seed(int(seed))
     source = queries[torch.arange(count - len(queries)) % len(queries)]
     noise = torch.randn(source.shape, generator=generator, dtype=queries.dtype)
@@ -242,6 +247,10 @@ class Trainer:
                           'step': loaded.metadata.get('step')}
         if loaded.config.num_queries != self.model_config.num_queries:
             self.init_from['num_queries'] = loaded.config.num_queries
+            if self.dist.is_main:
+                print(f'train: --init {path} has {loaded.config.num_queries} queries, this run '
+                      f'{self.model_config.num_queries}: the trained ones are kept, the others '
+                      'start as noisy copies', flush=True)
 
     # ------------------------------------------------------------------ run folder
 
