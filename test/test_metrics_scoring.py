@@ -4,6 +4,7 @@ import json
 from foldpath_ros.cli import main
 from foldpath_ros.data import generate
 from foldpath_ros.data import paintnet
+from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import predictions as layout
 from foldpath_ros.metrics import retrieval
 import numpy as np
@@ -122,7 +123,7 @@ def test_coverage_retimes_with_the_limits_given(dataset, tmp_path, capsys):
         paths = []
         for path in paintnet.read_sample(dataset / 'cuboids' / name).paths:
             path = np.asarray(path, dtype=np.float64)
-            dense = paintnet_dense(path, 0.004)
+            dense = ap_dtw.densify_path(path, 0.004)  # a network-like 4 mm spacing
             tangent = np.gradient(dense[:, :3], axis=0)
             tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
             side = np.cross(dense[:, 3:], tangent)  # in the face, across the pass
@@ -148,14 +149,6 @@ def test_coverage_retimes_with_the_limits_given(dataset, tmp_path, capsys):
         assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
                      '--out', str(tmp_path / 'bad'), '--no-progress', '--retime', bad]) == 1
         assert message in capsys.readouterr().err
-
-
-def paintnet_dense(path, spacing):
-    """Return ``path`` resampled by arc length every ``spacing`` m (a network-like path)."""
-    from foldpath_ros.data.sampling import arc_length, resample_path
-
-    count = max(int(np.ceil(arc_length(path[:, :3])[-1] / spacing)) + 1, 2)
-    return resample_path(path, np.linspace(-1.0, 1.0, count))
 
 
 def test_dropping_paths_lowers_ap_and_coverage_as_predicted(dataset, tmp_path):

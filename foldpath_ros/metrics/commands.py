@@ -46,7 +46,8 @@ def _add_scoring_arguments(parser):
     parser.add_argument('--retime', action='append', default=[], metavar='KEY=VALUE',
                         help='a retimer limit for the coverage simulation, for the expert '
                         'paths and the predictions alike (a RetimeLimits field, e.g. '
-                        "max_jerk=60; default: the planner's defaults), repeatable")
+                        "max_jerk=60; default: RetimeLimits' own, the planner's limits at a "
+                        '4 ms sample period), repeatable')
     parser.add_argument('--workers', type=int, default=1,
                         help='processes for the DTW F-scores (default 1)')
     parser.add_argument('--no-figures', action='store_true', help='write no PNG figures')
@@ -147,7 +148,7 @@ def _retime_limits(args):
 
     names = [f.name for f in dataclasses.fields(RetimeLimits)]
     values = {}
-    for assignment in getattr(args, 'retime', None) or []:
+    for assignment in args.retime:
         key, sep, text = assignment.partition('=')
         key = key.strip()
         if not sep or key not in names:

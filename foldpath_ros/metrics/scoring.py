@@ -22,11 +22,12 @@ For each category of the data set, for the samples of a split (``test`` by defau
   such samples is reported.
 - Coverage (:mod:`.coverage`): per sample, the expert paths and the predictions above the
   threshold (the predictions low-pass filtered first, ``path_smoothing``, as the planner
-  does before it retimes), each retimed with the same limits, the planner's defaults unless
-  ``retime_limits`` says otherwise (:func:`foldpath_ros.execution.retime_all`: one retry
-  with a relaxed deviation bound; predicted paths that still cannot be retimed paint nothing
-  and are counted as ``retime_skipped``) and simulated on the part's mesh; coverage % and
-  thickness CV averaged over samples.
+  does before it retimes), each retimed with the same limits, ``RetimeLimits()`` (the
+  planner's limits, sampled at 4 ms rather than its 10 ms) unless ``retime_limits`` says
+  otherwise (:func:`foldpath_ros.execution.retime_all`: one retry with a relaxed deviation
+  bound; predicted paths that still cannot be retimed paint nothing and are counted as
+  ``retime_skipped``) and simulated on the part's mesh; coverage % and thickness CV averaged
+  over samples.
 """
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,7 +67,7 @@ class ScoreOptions:
     # The spray model for coverage.
     spray_model: paint.SprayModel = field(default_factory=paint.SprayModel)
     # The limits both the expert paths and the predictions are retimed with for coverage
-    # (the planner's defaults unless given).
+    # (RetimeLimits' defaults unless given).
     retime_limits: RetimeLimits = field(default_factory=RetimeLimits)
     workers: int = setting(1, 'Worker processes for the DTW F-scores', 1)
     max_samples: int = setting(None, 'At most this many samples per category (None: the whole '

@@ -63,13 +63,10 @@ def resized_queries(queries, count, seed):
     if count < len(queries):
         raise ValueError(f'--init: the checkpoint has {len(queries)} queries, this run '
                          f'{count}; a warm start may add queries, not drop trained ones')
-    if count == len(queries):
-        return queries.clone()
-    generator = torch.Generator().manual_seed(int(seed))
     source = queries[torch.arange(count - len(queries)) % len(queries)]
-    noise = torch.randn(source.shape, generator=generator, dtype=queries.dtype)
-    added = source + QUERY_COPY_NOISE * float(queries.std()) * noise
-    return torch.cat([queries, added.to(queries.device)])
+    noise = torch.randn(source.shape, generator=torch.Generator().manual_seed(int(seed)),
+                        dtype=queries.dtype).to(queries.device)
+    return torch.cat([queries, source + QUERY_COPY_NOISE * queries.std() * noise])
 
 
 # --------------------------------------------------------------------------- the trainer
