@@ -11,7 +11,8 @@ Each of :data:`REGRESSION_PARTS` (one cuboid, one window, one shelf: the paper's
 categories) is built with ``parts.make_part(category, seed)``, its surface is sampled
 uniformly (:data:`CLOUD_POINTS` points, metres, a seeded generator) and the cloud goes
 through the pure planner core ``foldpath_ros.planner.Planner`` with
-:data:`PLANNER_SETTINGS` (the node's defaults), exactly as a scanned part would.
+:data:`PLANNER_SETTINGS` (the node's defaults, less the retiming time budgets), exactly as a
+scanned part would.
 
 Seeds. ``foldpath gen-data`` with its defaults (``--seed 0 --test-fraction 0.1``) puts
 sample index ``i`` in the test split when ``floor((i + 1) / 10) > floor(i / 10)``: seeds 9, 19,
@@ -61,8 +62,11 @@ REGRESSION_PARTS = (('cuboids', 9), ('windows', 19), ('shelves', 29))
 CLOUD_POINTS = 5120
 #: Salt of the surface sample's generator, ``default_rng([category index, seed, salt])``.
 CLOUD_SALT = 7
-#: The planner settings of the measurement: the node's defaults.
-PLANNER_SETTINGS = PlannerSettings()
+#: The planner settings of the measurement: the node's defaults without the retiming time
+#: budgets (``retime_path_budget``, ``retime_plan_budget``), which cut paths by wall-clock time:
+#: on a loaded machine (two training runs on both cores) the general model's cuboids_9 plan
+#: lost all five paths to them and the floor test read F 0. The floor measures the paths.
+PLANNER_SETTINGS = PlannerSettings(retime_path_budget=0.0, retime_plan_budget=0.0)
 #: Default margin subtracted from each measured figure to give its floor.
 DEFAULT_MARGIN = 0.1
 #: Pairs whose F cannot reach this are reported as 0 without DTW: only provably-zero pairs.
