@@ -178,8 +178,8 @@ def test_plan_shapes_and_selection(planner, measurements, category, seed):
     assert k >= 0 and len(plan.trajectories) == k and len(plan.confidences) == k
     assert len(plan.query_indices) == k == len(plan.was_reversed)
     assert len({int(q) for q in plan.query_indices}) == k
-    for path in plan.paths:
-        assert path.shape == (steps, 6)
+    for path in plan.paths:  # more rows where the low-pass splined coarse poses
+        assert path.ndim == 2 and path.shape[1] == 6 and len(path) >= steps
         assert np.all(np.isfinite(path))
         np.testing.assert_allclose(np.linalg.norm(path[:, 3:], axis=1), 1.0, atol=1e-6)
     confidences = np.asarray(plan.confidences)

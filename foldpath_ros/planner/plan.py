@@ -15,9 +15,11 @@ class Plan:
     One planning result, everything in metres in the input cloud's frame.
 
     ``paths[k]`` is the k-th path in execution order, ``(T, 6)``: deposition points and unit
-    spray directions, rows in the order the gun travels them. ``confidences[k]`` is its
-    network confidence, ``trajectories[k]`` its ``execution.Trajectory``, ``query_indices[k]``
-    the network query it came from and ``was_reversed[k]`` whether the ordering reversed it.
+    spray directions, rows in the order the gun travels them (``T`` = ``num_waypoints``, more
+    for a long path whose poses the low-pass found coarse: ``execution.path_filter``).
+    ``confidences[k]`` is its network confidence, ``trajectories[k]`` its
+    ``execution.Trajectory``, ``query_indices[k]`` the network query it came from and
+    ``was_reversed[k]`` whether the ordering reversed it.
     ``timings`` holds each stage's wall time in milliseconds.
     """
 

@@ -79,6 +79,9 @@ def candidate_paths(poses, confidences, frame, settings, cloud=None):
     """
     Return ``(keep (K,), candidates)``: the kept queries and their paths ``(T, 6)`` in metres.
 
+    A path has more rows where the low-pass splined its coarsely sampled poses
+    (``smooth_path``).
+
     ``settings`` (a ``PlannerSettings``) gives ``confidence_threshold``, ``max_paths``,
     ``surface_snap`` and ``path_smoothing``; ``frame`` the :class:`NetworkFrame` the network
     saw; ``cloud`` ``(M, 3)`` metres the scanned surface the deposition points are snapped to

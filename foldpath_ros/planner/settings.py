@@ -69,7 +69,8 @@ class PlannerSettings:
     path_smoothing: float = setting(
         DEFAULT_SIGMA,
         'Gaussian low-pass of each network path along its arc length before retiming '
-        '(m, standard deviation; 0: raw poses)', 0.0, 1.0)
+        '(m, standard deviation; 0: raw poses); evenly spaced poses more than twice this '
+        'apart are splined first and come back this far apart', 0.0, 1.0)
     surface_snap: float = setting(
         DEFAULT_MAX_OFFSET, 'Each deposition point moves along its spray direction onto the '
         'scanned surface, by at most this (m; 0: off); before path_smoothing', 0.0, 0.5)
