@@ -127,8 +127,11 @@ def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path):
         poses, confidences = before(points, s)
         poses_after, confidences_after = after(points, s)
     torch.testing.assert_close(poses_after, poses)
-    order, order_after = confidences[0].argsort(), confidences_after[0].argsort()
-    assert torch.equal(order, order_after)
+    # Monotone: ranked by the old confidences, the new ones never decrease (a steep Platt
+    # slope can saturate float32 to ties, so the new argsort may order ties either way).
+    ranked = confidences_after[0][confidences[0].argsort()]
+    assert torch.all(ranked[1:] >= ranked[:-1])
+    assert len(torch.unique(confidences_after[0])) > 1  # not all saturated
     # A model set and nonsense arguments are clear errors.
     assert main(['calibrate', '--checkpoint', str(REPO / 'models' / 'foldpath_small.set.json'),
                  '--data', str(data), '--out', str(tmp_path / 'x')]) == 1
