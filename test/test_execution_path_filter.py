@@ -7,6 +7,8 @@ shipped model's failure mode) is removed and the real retimer then drives the pa
 """
 import math
 
+from foldpath_ros.data.sampling import arc_length, resample_path
+from foldpath_ros.execution import path_filter
 from foldpath_ros.execution import retime_path, RetimeError, RetimeLimits, smooth_path
 import numpy as np
 import pytest
@@ -150,30 +152,25 @@ def test_a_sparse_raster_keeps_its_corners():
 
 def _coarse_raster(spacing=0.1, step=0.08):
     """Return a raster with 5 cm U-turns sampled every ``step`` m, and the curve densely."""
-    dense, radius = _raster(passes=4, width=2.0, spacing=spacing, poses=6000)
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense[:, :3], axis=0),
-                                                          axis=1))])
-    grid = np.linspace(0.0, arc[-1], int(arc[-1] / step) + 1)
-    coarse = np.stack([np.interp(grid, arc, dense[:, k]) for k in range(6)], 1)
-    return coarse, dense
+    dense, _ = _raster(passes=4, width=2.0, spacing=spacing, poses=6000)
+    length = arc_length(dense[:, :3])[-1]
+    return resample_path(dense, np.linspace(-1.0, 1.0, int(length / step) + 1)), dense
 
 
 def test_coarse_curves_are_told_from_sparse_polylines():
     """Even steps over twice sigma: a sampled curve; uneven (corners) or fine steps: not."""
-    from foldpath_ros.execution.path_filter import coarsely_sampled
-
     coarse, dense = _coarse_raster()
-    arc = lambda path: np.concatenate([[0.0], np.cumsum(  # noqa: E731
-        np.linalg.norm(np.diff(path[:, :3], axis=0), axis=1))])
-    assert coarsely_sampled(arc(coarse), 0.015)
-    assert not coarsely_sampled(arc(coarse), 0.05)  # 8 cm steps are fine for a 5 cm sigma
-    assert not coarsely_sampled(arc(dense), 0.015)
+    assert path_filter.coarsely_sampled(arc_length(coarse[:, :3]), 0.015)
+    # 8 cm steps are fine for a 5 cm sigma.
+    assert not path_filter.coarsely_sampled(arc_length(coarse[:, :3]), 0.05)
+    assert not path_filter.coarsely_sampled(arc_length(dense[:, :3]), 0.015)
     corners = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.1, 0.0], [0.0, 0.1, 0.0],
                         [0.0, 0.2, 0.0], [1.0, 0.2, 0.0]])
-    assert not coarsely_sampled(arc(corners), 0.015)
+    assert not path_filter.coarsely_sampled(arc_length(corners), 0.015)
 
 
-def test_a_coarsely_sampled_curve_comes_back_dense_on_the_curve_and_retimes_faster():
+def test_a_coarsely_sampled_curve_comes_back_dense_on_the_curve_and_retimes_faster(
+        monkeypatch):
     """
     Spline 8 cm poses of a raster with 5 cm U-turns onto the curve they sample, sigma apart.
 
@@ -189,28 +186,16 @@ def test_a_coarsely_sampled_curve_comes_back_dense_on_the_curve_and_retimes_fast
     np.testing.assert_allclose(out[[0, -1], :3], coarse[[0, -1], :3], atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(out[:, 3:], axis=1), 1.0, atol=1e-12)
     # The old way, linear between the poses, for comparison: a polygon through them.
-    from foldpath_ros.execution import path_filter
-
-    linear = path_filter.resample_path(coarse, np.linspace(-1.0, 1.0, 4000))
+    linear = resample_path(coarse, np.linspace(-1.0, 1.0, 4000))
     on_curve = _distance_to_polyline(out[:, :3], dense[:, :3]).max()
     polygon = _distance_to_polyline(linear[:, :3], dense[:, :3]).max()
     assert on_curve < 0.5 * polygon
     limits = RetimeLimits(control_period=0.01)
     splined = retime_path(out, limits)
-    linear_filtered = _linear_smoothed(coarse, sigma)
+    # The filter as it was before coarse curves were splined: linear grid, T poses back.
+    monkeypatch.setattr(path_filter, 'coarsely_sampled', lambda arc, width: False)
+    linear_filtered = smooth_path(coarse, sigma)
     with pytest.raises(RetimeError, match='deviation'):  # the containers' refused paths
         retime_path(linear_filtered, limits)
     looser = retime_path(linear_filtered, RetimeLimits(control_period=0.01, max_deviation=0.02))
     assert splined.spraying.mean() > looser.spraying.mean()
-
-
-def _linear_smoothed(path, sigma):
-    """Return the filter as it was before coarse curves were splined: linear, T poses."""
-    from foldpath_ros.execution import path_filter
-
-    saved = path_filter.coarsely_sampled
-    path_filter.coarsely_sampled = lambda arc, width: False
-    try:
-        return path_filter.smooth_path(path, sigma)
-    finally:
-        path_filter.coarsely_sampled = saved

@@ -131,9 +131,9 @@ def _spline_resample(path, arc, count):
     """Return ``path`` (T, 6) at ``count`` poses uniform in arc length, through a makima spline."""
     distinct = np.concatenate([[True], np.diff(arc) > 0.0])  # repeated poses once
     spline = Akima1DInterpolator(arc[distinct], path[distinct], axis=0, method='makima')
-    values = spline(np.linspace(0.0, arc[-1], count))  # (G, 6)
-    nearest = path[np.clip(np.searchsorted(arc, np.linspace(0.0, arc[-1], count)), 0,
-                           len(path) - 1), 3:]
+    grid = np.linspace(0.0, arc[-1], count)  # (G,)
+    values = spline(grid)  # (G, 6)
+    nearest = path[np.minimum(np.searchsorted(arc, grid), len(path) - 1), 3:]
     values[:, 3:] = unit_directions(values[:, 3:], nearest)
     return values
 
