@@ -7,6 +7,7 @@ from foldpath_ros.data import paintnet
 from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import predictions as layout
 from foldpath_ros.metrics import retrieval
+from foldpath_ros.metrics.scoring import duplicate_flags, ScoreOptions
 import numpy as np
 import pytest
 import trimesh
@@ -259,3 +260,49 @@ def test_score_reports_a_missing_sample_clearly(dataset, tmp_path, capsys):
     assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
                  '--categories', 'windows', '--no-progress']) == 1
     assert 'no test split for windows' in capsys.readouterr().err
+
+
+def test_duplicates_count_as_paths_but_paint_no_coverage(dataset, tmp_path):
+    """
+    A second, less confident prediction of a stroke paints nothing, as the planner drops it.
+
+    Every other expert path, plus each of them again reversed (the same stroke): the paths at
+    the threshold count both; coverage paints what the half alone paints, as the node would
+    publish it. With the duplicate test off both copies paint.
+    """
+    def write(out, duplicates):
+        for name in paintnet.read_split(dataset, 'cuboids', 'test'):
+            paths = [np.asarray(p, dtype=np.float64) for k, p in
+                     enumerate(paintnet.read_sample(dataset / 'cuboids' / name).paths)
+                     if k % 2 == 0]
+            copies = [p[::-1].copy() for p in paths] if duplicates else []
+            confidences = [0.9] * len(paths) + [0.8] * len(copies)
+            layout.write_prediction(out, 'cuboids', name, paths + copies, confidences)
+        return len(paths)
+
+    kept = write(tmp_path / 'half', False)
+    write(tmp_path / 'twice', True)
+    summaries = {}
+    for pred, extra in (('half', []), ('twice', []), ('twice', ['--duplicate-distance', '0'])):
+        out = tmp_path / f'report_{pred}_{len(extra)}'
+        assert main(['score', '--pred', str(tmp_path / pred), '--data', str(dataset),
+                     '--out', str(out), '--no-progress', '--no-figures', '--max-samples', '1']
+                    + extra) == 0
+        summaries[pred, len(extra)] = read_report(out)
+        settings = json.loads((out / 'report.json').read_text())['settings']
+        assert settings['duplicate_distance_m'] == (0.0 if extra else 0.03)
+    half, twice, both = summaries['half', 0], summaries['twice', 0], summaries['twice', 2]
+    assert half['published_per_part'] == half['paths_per_part'] == kept
+    assert twice['paths_per_part'] == both['paths_per_part'] == 2 * kept
+    assert twice['published_per_part'] == kept
+    assert both['published_per_part'] == 2 * kept
+    assert twice['coverage'] == pytest.approx(half['coverage'])
+    assert 5.0 < half['coverage'] < 95.0
+    # twice the film on the same strokes lifts their thin edges over the painted threshold
+    assert both['coverage'] > half['coverage']
+    # the same test for calibration, over every prediction: the reversed copies are flagged
+    flags = duplicate_flags(tmp_path / 'twice', dataset, 'cuboids', 'test')
+    assert [flag.tolist() for flag in flags] == [[False] * kept + [True] * kept] * len(flags)
+    off = duplicate_flags(tmp_path / 'twice', dataset, 'cuboids', 'test',
+                          ScoreOptions(duplicate_distance=0.0))
+    assert not any(flag.any() for flag in off)

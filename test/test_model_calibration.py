@@ -82,6 +82,35 @@ def test_count_shift_keeps_the_expert_count_and_the_ranking():
         count_shift([1.0], 2)
 
 
+def test_count_shift_counts_the_paths_the_planner_publishes():
+    """
+    Flagged duplicates do not count towards the expert's number: the cut moves down past them.
+
+    Parts of 3 strokes, each predicted by a strong query and again by a slightly weaker
+    duplicate of it, then poor ones: without the flags 0.5 keeps the three best (two strokes
+    and a duplicate), with them it keeps three strokes and their duplicates above them.
+    """
+    rng = np.random.default_rng(5)
+    fscores, confidences, duplicates = [], [], []
+    for _ in range(30):
+        matrix = np.zeros((8, 3))
+        matrix[[0, 1, 2, 3, 4], [0, 0, 1, 1, 2]] = [0.9, 0.88, 0.85, 0.84, 0.7]
+        fscores.append(matrix)
+        confidences.append(np.r_[0.9, 0.85, 0.8, 0.75, 0.4, rng.uniform(0.05, 0.3, 3)])
+        duplicates.append(np.array([0, 1, 0, 1, 0, 0, 0, 0], dtype=bool))
+    plain = fit_calibration(fscores, confidences)
+    fit = fit_calibration(fscores, confidences, duplicates=duplicates)
+    assert plain['paths_per_part_at_0.5_after'] == 3.0 and not plain['counts_without_duplicates']
+    assert fit['counts_without_duplicates'] and fit['duplicates_per_part'] == 2.0
+    assert fit['paths_per_part_at_0.5_after'] == 3.0  # published: not a duplicate, >= 0.5
+    assert fit['paths_per_part_at_0.5_with_duplicates'] == 5.0
+    scores = fit['scale'] * logit(np.concatenate(confidences)) + fit['shift']
+    above = (scores >= 0).reshape(30, 8)
+    assert above[:, :5].all() and not above[:, 5:].any()
+    with pytest.raises(ValueError, match='duplicates flag'):
+        fit_calibration(fscores, confidences, duplicates=duplicates[:-1])
+
+
 def test_greedy_matching_counts_a_duplicate_as_false():
     """Two predictions of one stroke: the more confident matches, the other does not."""
     matrix = np.array([[0.9, 0.1], [0.8, 0.0], [0.2, 0.6], [0.1, 0.3]])  # (4 preds, 2 GT)
@@ -115,6 +144,8 @@ def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path):
     assert fit['tau_option'] == 'auto' and fit['tau'] in TAUS_EASY
     assert fit['paths_per_part_at_0.5_after'] == pytest.approx(
         round(fit['expert_paths_per_part'] * 4) / 4)  # the count shift's exact expert count
+    assert fit['counts_without_duplicates']  # of the paths the planner publishes
+    assert fit['paths_per_part_at_0.5_with_duplicates'] >= fit['paths_per_part_at_0.5_after']
     counts = fit['paths_per_part_at_0.5_by_tau']  # the chosen one is the expert's count's nearest
     assert abs(counts[f"{fit['tau']:g}"] - fit['expert_paths_per_part']) == min(
         abs(count - fit['expert_paths_per_part']) for count in counts.values())

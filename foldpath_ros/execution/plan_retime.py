@@ -24,6 +24,9 @@ from foldpath_ros.execution.path_filter import smooth_path
 from foldpath_ros.execution.surface_snap import neighbour_pairs
 import numpy as np
 
+# The planner's defaults of duplicate_distance (m) and duplicate_overlap; scoring uses them too.
+DEFAULT_DUPLICATE_DISTANCE = 0.03
+DEFAULT_DUPLICATE_OVERLAP = 0.5
 # Points per path compared by the mean-distance duplicate test (uniform in arc length).
 COMPARE_POINTS = 32
 # The overlap test's points: one per centimetre of path, between these counts.

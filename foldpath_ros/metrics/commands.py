@@ -43,6 +43,15 @@ def _add_scoring_arguments(parser):
                         'onto a 20,000-point scan of the part, by at most this (m), before '
                         "scoring, as the planner does (default 0.03, the planner's; 0: score "
                         'the predictions as they are, the paper)')
+    parser.add_argument('--duplicate-distance', type=float, default=None,
+                        help='a prediction above the threshold whose mean distance to a more '
+                        'confident one is below this (m) paints nothing in the coverage '
+                        "simulation, as the planner drops it (default 0.03, the planner's; "
+                        '0: keep all)')
+    parser.add_argument('--duplicate-overlap', type=float, default=None,
+                        help='likewise one with more than this share of its points within '
+                        '--duplicate-distance of a more confident one (default 0.5, the '
+                        "planner's; 1: off)")
     parser.add_argument('--retime', action='append', default=[], metavar='KEY=VALUE',
                         help='a retimer limit for the coverage simulation, for the expert '
                         'paths and the predictions alike (a RetimeLimits field, e.g. '
@@ -178,9 +187,10 @@ def _score_and_report(args, pred_dir, method, extra_settings):
     from foldpath_ros.metrics.scoring import score_predictions, ScoreOptions
 
     # the planner's path_smoothing and surface_snap unless given (ScoreOptions' defaults)
-    planner_like = {key: value for key, value in (('path_smoothing', args.path_smoothing),
-                                                  ('surface_snap', args.surface_snap))
-                    if value is not None}
+    planner_like = {key: value for key, value in (
+        ('path_smoothing', args.path_smoothing), ('surface_snap', args.surface_snap),
+        ('duplicate_distance', args.duplicate_distance),
+        ('duplicate_overlap', args.duplicate_overlap)) if value is not None}
     options = ScoreOptions(confidence_threshold=args.confidence_threshold,
                            coverage=not args.no_coverage,
                            coverage_samples=args.coverage_samples, workers=args.workers,
@@ -196,6 +206,8 @@ def _score_and_report(args, pred_dir, method, extra_settings):
                     coverage=options.coverage, coverage_samples=options.coverage_samples,
                     max_samples=options.max_samples, path_smoothing_m=options.path_smoothing,
                     surface_snap_m=options.surface_snap,
+                    duplicate_distance_m=options.duplicate_distance,
+                    duplicate_overlap=options.duplicate_overlap,
                     retime_limits=dataclasses.asdict(options.retime_limits))
     files = write_report(args.out, summaries, samples, method, settings,
                          figures=not args.no_figures)

@@ -26,6 +26,7 @@ COLUMNS = (
     ('coverage', 'Coverage % ↑', '{:.1f}'),
     ('uniformity_cv', 'Film CV ↓', '{:.2f}'),
     ('paths_per_part', 'Paths/part ≥ thr.', '{:.1f}'),
+    ('published_per_part', 'Published/part', '{:.1f}'),
     ('gt_paths_per_part', 'Expert paths/part', '{:.1f}'),
 )
 
@@ -95,8 +96,9 @@ def write_report(out_dir, summaries, samples, method, settings, figures=True):
              'expert-painted area the predictions also paint (simulated spray, '
              '`foldpath_ros/metrics/coverage.py`). Film CV: coefficient of variation of the '
              "predictions' film thickness over the area they cover. Paths/part: predictions "
-             'at or above the confidence threshold (what the node publishes at it), beside '
-             "the expert's count.", '',
+             'at or above the confidence threshold, duplicates of one stroke included, beside '
+             "the expert's count. Published/part: of those, what the node would publish, "
+             'duplicates of more confident ones out: the paths PCD and coverage score.', '',
              '## Settings', '']
     lines += [f'- {key}: `{value}`' for key, value in settings.items()]
     lines += ['', '## Per category', '']

@@ -16,25 +16,30 @@ For each category of the data set, for the samples of a split (``test`` by defau
 - AP_DTW, AP_DTW^50, AP_DTW^easy (:mod:`.ap_dtw`): all predictions of all samples of the
   category, ranked by confidence; GT at its recorded resolution, densified to <= 1 cm gaps.
 - PCD (:mod:`.pcd`): per sample, the poses of the predictions with confidence >= the threshold
-  (the single most confident one if none reaches it) against the GT paths resampled by arc
+  (the single most confident one if none reaches it) that the planner would publish (less the
+  duplicates of more confident ones, as for coverage below) against the GT paths resampled by arc
   length at the predictions' own number of poses per path (the "analogous sampling" the paper
   describes); averaged over samples. A sample without any prediction has no PCD; the count of
   such samples is reported.
-- Coverage (:mod:`.coverage`): per sample, the expert paths and the predictions above the
-  threshold (the predictions low-pass filtered first, ``path_smoothing``, as the planner
-  does before it retimes), each retimed with the same limits, ``RetimeLimits()`` (the
-  planner's limits, sampled at 4 ms rather than its 10 ms) unless ``retime_limits`` says
-  otherwise (:func:`foldpath_ros.execution.retime_all`: one retry with a relaxed deviation
-  bound; predicted paths that still cannot be retimed paint nothing and are counted as
-  ``retime_skipped``) and simulated on the part's mesh; coverage % and thickness CV averaged
-  over samples.
+- Coverage (:mod:`.coverage`): per sample, the expert paths and the paths the planner would
+  publish: the predictions above the threshold, low-pass filtered (``path_smoothing``), less
+  the duplicates of more confident ones (``duplicate_distance``, ``duplicate_overlap``: the
+  planner's test, :func:`foldpath_ros.execution.suppress_duplicates`; two predictions of one
+  stroke paint it once, so a duplicate adds no coverage), each retimed with the same limits,
+  ``RetimeLimits()`` (the planner's limits, sampled at 4 ms rather than its 10 ms) unless
+  ``retime_limits`` says otherwise (:func:`foldpath_ros.execution.retime_all`: one retry with
+  a relaxed deviation bound; predicted paths that still cannot be retimed paint nothing and
+  are counted as ``retime_skipped``) and simulated on the part's mesh; coverage % and
+  thickness CV averaged over samples.
 """
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from foldpath_ros.checks import setting, validate
-from foldpath_ros.execution import retime_all, RetimeLimits, smooth_path
+from foldpath_ros.execution import retime_all, RetimeLimits, smooth_path, suppress_duplicates
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
+from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
+                                                DEFAULT_DUPLICATE_OVERLAP)
 from foldpath_ros.execution.surface_snap import (DEFAULT_MAX_OFFSET, ScannedSurface,
                                                  snap_to_surface)
 from foldpath_ros.metrics import ap_dtw
@@ -87,6 +92,17 @@ class ScoreOptions:
         DEFAULT_MAX_OFFSET, 'Move predicted deposition points along their spray directions onto a '
         'scan of the part, by at most this, before scoring (m; 0: as they are)', 0.0, 0.5)
 
+    # As the planner does (PlannerSettings.duplicate_distance, duplicate_overlap): the paths
+    # above the threshold that repeat a more confident one are left out of coverage.
+    duplicate_distance: float = setting(
+        DEFAULT_DUPLICATE_DISTANCE, 'Predictions above the threshold whose mean distance to a '
+        'more confident one is below this paint nothing in the coverage simulation (m; 0: '
+        'keep all)', 0.0, 1.0)
+    duplicate_overlap: float = setting(
+        DEFAULT_DUPLICATE_OVERLAP, 'Predictions above the threshold with more than this share '
+        'of their points within duplicate_distance of a more confident one paint nothing in '
+        'the coverage simulation (1: off)', 0.0, 1.0)
+
     def __post_init__(self):
         """Validate every field, naming it."""
         validate(self)
@@ -103,9 +119,12 @@ class SampleScore:
     predictions: int
     confident: int
     gt_paths: int
-    # predictions at or above the confidence threshold (``confident`` falls back to the top
-    # one when none is): what the node, at that threshold, would publish
+    # predictions at or above the confidence threshold, duplicates of one stroke included
+    # (``confident`` falls back to the top one when none is)
     above_threshold: int = 0
+    # of the ``confident`` ones, those the planner would publish (duplicates of more
+    # confident ones out): what PCD and coverage score
+    published: int = 0
     pcd: float = float('nan')
     coverage_percent: float = float('nan')
     uniformity_cv: float = float('nan')
@@ -121,6 +140,67 @@ def _confident(prediction, threshold):
     if keep.size == 0 and len(prediction.confidences):
         keep = np.array([int(np.argmax(prediction.confidences))])
     return keep
+
+
+def _duplicate_mask(prediction, options):
+    """
+    Return ``(N,)`` bool: which predictions repeat a more confident one (the planner's test).
+
+    The planner tests its candidates most confident first against those it kept, so whether a
+    prediction is a duplicate does not depend on the threshold: at any threshold it publishes
+    exactly the predictions above it that are not flagged here.
+    """
+    confidences = np.asarray(prediction.confidences, dtype=np.float64)
+    order = np.argsort(-confidences, kind='stable')
+    smoothed = [smooth_path(prediction.paths[k], options.path_smoothing) for k in order]
+    kept, _ = suppress_duplicates(smoothed, options.duplicate_distance,
+                                  options.duplicate_overlap)
+    mask = np.ones(len(order), dtype=bool)
+    mask[order[kept]] = False
+    return mask
+
+
+def duplicate_flags(pred_root, data_root, category, split='train', options=None):
+    """
+    Return one ``(N,)`` bool array per part: the predictions the planner would drop as duplicates.
+
+    Over the first ``options.max_samples`` parts of ``split``, each prediction snapped as
+    :func:`fscore_matrices` snaps it (``options`` a :class:`ScoreOptions`), then low-pass
+    filtered and tested with ``options.duplicate_distance`` and ``duplicate_overlap``, as the
+    planner tests its candidates (:func:`_duplicate_mask`).
+    """
+    from foldpath_ros.data import paintnet
+
+    options = options or ScoreOptions()
+    names = paintnet.read_split(data_root, category, split)[:options.max_samples]
+    if not names:
+        raise ValueError(f'{data_root}/{category}: the {split} split is empty')
+    flags = []
+    for index, name in enumerate(names):
+        prediction = read_prediction(pred_root, category, name)
+        if options.surface_snap > 0 and prediction.paths:
+            sample = paintnet.read_sample(Path(data_root) / category / name)
+            prediction = _snapped(prediction, sample.mesh, index, options.surface_snap)
+        flags.append(_duplicate_mask(prediction, options))
+    return flags
+
+
+def _published(prediction, keep, options):
+    """
+    Return ``(indices, paths)``: of ``keep``, what the planner would paint, duplicates out.
+
+    ``keep`` (K,) indices into ``prediction.paths``; they are taken most confident first, as
+    the planner takes its candidates, low-pass filtered (``options.path_smoothing``), and each
+    one that repeats a more confident one
+    (:func:`foldpath_ros.execution.suppress_duplicates`) is left out. ``indices`` are the
+    survivors' indices into ``prediction.paths``, most confident first; ``paths`` their
+    filtered poses.
+    """
+    order = np.asarray(keep)[np.argsort(-prediction.confidences[keep], kind='stable')]
+    smoothed = [smooth_path(prediction.paths[k], options.path_smoothing) for k in order]
+    kept, _ = suppress_duplicates(smoothed, options.duplicate_distance,
+                                  options.duplicate_overlap)
+    return order[kept], [smoothed[k] for k in kept]
 
 
 def _snapped(prediction, mesh, index, max_offset):
@@ -233,19 +313,20 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
                             confident=int(keep.size), gt_paths=len(sample.paths),
                             above_threshold=int(np.sum(np.asarray(prediction.confidences)
                                                        >= options.confidence_threshold)))
-        if keep.size:
-            per_path = int(np.median([len(pred_norm[k]) for k in keep]))
+        # what the planner would publish at the threshold: duplicates out
+        published_indices, published = _published(prediction, keep, options)
+        score.published = len(published_indices)
+        if published_indices.size:
+            per_path = int(np.median([len(pred_norm[k]) for k in published_indices]))
             gt_resampled = [norm.to_model(p) for p in _pcd_gt(sample.paths, max(per_path, 2))]
-            score.pcd = pose_chamfer([pred_norm[k] for k in keep], gt_resampled)
+            score.pcd = pose_chamfer([pred_norm[k] for k in published_indices], gt_resampled)
         do_coverage = options.coverage and (options.coverage_samples is None
                                             or index < options.coverage_samples)
         keep_detail = index < options.keep_samples
         if do_coverage:
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
             reference_traj, _ = retime_all(sample.paths, options.retime_limits)
-            predicted_traj, skipped = retime_all(
-                [smooth_path(prediction.paths[k], options.path_smoothing) for k in keep],
-                options.retime_limits)
+            predicted_traj, skipped = retime_all(published, options.retime_limits)
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
@@ -261,7 +342,7 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         if keep_detail:
             score.detail = dict(score.detail or {}, mesh_m=sample.mesh,
                                 gt_paths=sample.paths,
-                                pred_paths=[prediction.paths[k] for k in keep])
+                                pred_paths=[prediction.paths[k] for k in published_indices])
         samples.append(score)
     fscore_progress = None if progress is None else (
         lambda iterable, **kwargs: progress(iterable, desc=f'{category}: AP_DTW',
@@ -290,6 +371,8 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         # paths per part at the threshold against the expert's: duplicates of one stroke
         # count here (and as false positives in AP), not as coverage
         'paths_per_part': float(np.mean([s.above_threshold for s in samples])),
+        # what the planner would publish of them (duplicates out)
+        'published_per_part': float(np.mean([s.published for s in samples])),
         'gt_paths_per_part': float(np.mean([s.gt_paths for s in samples])),
         'scale_m': scale,
     })

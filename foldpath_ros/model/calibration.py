@@ -20,9 +20,12 @@ expert paints. Platt scaling fixes that without touching the ranking:
    and painted 53.6 %, 0.25 kept 18.9 and painted 63.7 %, AP 54.2 either way;
 3. fit ``p = sigmoid(a z + b)`` on the confidence logits ``z`` (:func:`fit_platt`, ``a > 0``);
    with ``--tau auto`` then shift ``b`` so that exactly the expert's number of paths reaches
-   0.5 on the fitting parts (:func:`count_shift`): on windows and containers even the
-   loosest label (0.05) left the Platt fit keeping fewer paths than the expert (16.3 of 17.0,
-   4.0 of 5.0 per part), because the quality head scores some true strokes low; the shift
+   0.5 on the fitting parts (:func:`count_shift`), counting only the paths the planner would
+   publish (a duplicate of a more confident path is dropped before retiming,
+   :func:`foldpath_ros.metrics.scoring.duplicate_flags`; the shelves model kept 19.4 paths per
+   part of which the planner published 15.2 for the expert's 21.1): on windows and containers
+   even the loosest label (0.05) left the Platt fit keeping fewer paths than the expert (16.3
+   of 17.0, 4.0 of 5.0 per part), because the quality head scores some true strokes low; the shift
    moves the cut down the same ranking, so AP is unchanged and the node keeps the count the
    expert paints;
 4. fold ``a`` and ``b`` into the confidence head's last linear layer
@@ -90,7 +93,7 @@ def count_shift(scores, keep):
     return float(-(ordered[keep - 1] + ordered[keep]) / 2.0)
 
 
-def fit_calibration(fscores, confidences, tau=None):
+def fit_calibration(fscores, confidences, tau=None, duplicates=None):
     """
     Fit the calibration of predictions scored against their parts' expert paths.
 
@@ -103,11 +106,22 @@ def fit_calibration(fscores, confidences, tau=None):
     per part at 0.5 for each ``tau`` tried and before/after calibration, the count shift and
     the Platt fit's own count, true strokes and expert paths per part, the counts of parts and
     predictions. ValueError when no ``tau`` gives both classes.
+
+    ``duplicates`` (one (N,) bool vector per part, None: none) flags the predictions the
+    planner drops as repeats of more confident ones
+    (:func:`foldpath_ros.metrics.scoring.duplicate_flags`): every count above (the one ``tau``
+    is chosen by, the count shift's, before and after) is then of the paths the planner would
+    publish, so that 0.5 keeps the expert's number of distinct strokes; duplicates still enter
+    the Platt fit, as the false strokes AP counts them as.
     """
     from foldpath_ros.metrics.ap_dtw import greedy_true_positives, TAUS_EASY
 
     z = logit(np.concatenate(confidences))
     parts = len(confidences)
+    counted = (np.ones(z.size, dtype=bool) if duplicates is None else
+               ~np.concatenate([np.asarray(d, dtype=bool).reshape(-1) for d in duplicates]))
+    if counted.size != z.size:
+        raise ValueError(f'duplicates flag {counted.size} predictions, confidences {z.size}')
     expert = sum(np.shape(m)[1] for m in fscores) / parts
     fits = {}  # tau -> (a, b, true strokes, paths per part kept at 0.5)
     for candidate in (TAUS_EASY if tau is None else (tau,)):
@@ -119,7 +133,8 @@ def fit_calibration(fscores, confidences, tau=None):
             if tau is not None:
                 raise
             continue  # no true stroke (or no false one) at this threshold
-        fits[candidate] = (a, b, int(labels.sum()), float((a * z + b >= 0.0).sum() / parts))
+        fits[candidate] = (a, b, int(labels.sum()),
+                           float((a * z + b >= 0.0)[counted].sum() / parts))
     if not fits:
         raise ValueError('no F threshold of 0.05 ... 0.5 gives both true and false strokes to '
                          'fit on')
@@ -128,9 +143,9 @@ def fit_calibration(fscores, confidences, tau=None):
     a, b, true_strokes, kept_platt = fits[chosen]
     shift = 0.0
     if tau is None:
-        keep = min(max(int(round(expert * parts)), 1), z.size)
-        shift = count_shift(a * z + b, keep)
-    kept = float((a * z + b + shift >= 0.0).sum() / parts)
+        keep = min(max(int(round(expert * parts)), 1), int(counted.sum()))
+        shift = count_shift((a * z + b)[counted], keep)
+    kept = float((a * z + b + shift >= 0.0)[counted].sum() / parts)
     return {
         'scale': a, 'shift': b + shift, 'tau': chosen,
         'count_shift': shift, 'paths_per_part_at_0.5_platt': kept_platt,
@@ -138,8 +153,12 @@ def fit_calibration(fscores, confidences, tau=None):
         'parts': parts, 'predictions': int(z.size),
         'true_strokes_per_part': true_strokes / parts,
         'expert_paths_per_part': float(expert),
-        'paths_per_part_at_0.5_before': float((z >= 0.0).sum() / parts),
+        'paths_per_part_at_0.5_before': float((z >= 0.0)[counted].sum() / parts),
         'paths_per_part_at_0.5_after': kept,
+        # the counts above leave out the planner's duplicates (these many per part)
+        'counts_without_duplicates': duplicates is not None,
+        'duplicates_per_part': float((~counted).sum() / parts),
+        'paths_per_part_at_0.5_with_duplicates': float((a * z + b + shift >= 0.0).sum() / parts),
     }
 
 

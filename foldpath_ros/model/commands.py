@@ -196,7 +196,7 @@ def run_calibrate(args):
     import tempfile
 
     from foldpath_ros.metrics.commands import predict_checkpoint
-    from foldpath_ros.metrics.scoring import fscore_matrices, ScoreOptions
+    from foldpath_ros.metrics.scoring import duplicate_flags, fscore_matrices, ScoreOptions
     from foldpath_ros.model.checkpoint import load_checkpoint, save_checkpoint
 
     from .calibration import fit_calibration, fold_into_head
@@ -210,16 +210,18 @@ def run_calibrate(args):
         raise ValueError('--max-samples must be at least 1')
     loaded = load_checkpoint(args.checkpoint)
     categories = list(args.categories or loaded.categories)
-    fscores, confidences = [], []
+    fscores, confidences, duplicates = [], [], []
+    options = ScoreOptions(max_samples=args.max_samples)
     with tempfile.TemporaryDirectory() as predictions:
         predict_checkpoint(args.checkpoint, args.data, args.split, categories, predictions,
                            max_samples=args.max_samples)
         for category in categories:
             matrices, values = fscore_matrices(predictions, args.data, category, args.split,
-                                               ScoreOptions(max_samples=args.max_samples))
+                                               options)
             fscores += matrices
             confidences += values
-    fit = fit_calibration(fscores, confidences, tau)
+            duplicates += duplicate_flags(predictions, args.data, category, args.split, options)
+    fit = fit_calibration(fscores, confidences, tau, duplicates)
     summary = dict(fit, tau_option=args.tau, data=str(args.data), split=args.split,
                    categories=categories, calibrated_from=str(args.checkpoint))
     if 'confidence_calibration' in loaded.metadata:  # calibrating a calibrated model: keep it
@@ -234,7 +236,9 @@ def run_calibrate(args):
           f'expert {summary["expert_paths_per_part"]:.1f}): logit -> {a:.3f} z + {b:.3f} '
           f'(count shift {fit["count_shift"]:+.3f}); paths per part at 0.5 '
           f'{summary["paths_per_part_at_0.5_before"]:.1f} -> Platt '
-          f'{fit["paths_per_part_at_0.5_platt"]:.1f} -> {fit["paths_per_part_at_0.5_after"]:.1f}')
+          f'{fit["paths_per_part_at_0.5_platt"]:.1f} -> {fit["paths_per_part_at_0.5_after"]:.1f} '
+          f'(duplicates the planner drops left out: '
+          f'{fit["paths_per_part_at_0.5_with_duplicates"]:.1f} with them)')
     print(f'wrote {path}')
     return 0
 

@@ -15,6 +15,8 @@ from foldpath_ros.checks import setting, validate
 from foldpath_ros.data.parts import CATEGORIES
 from foldpath_ros.execution import auto_workers, RetimeLimits
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
+from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
+                                                DEFAULT_DUPLICATE_OVERLAP)
 from foldpath_ros.execution.surface_snap import DEFAULT_MAX_OFFSET
 
 #: The planner's trajectory sample period (s): 100 Hz. RetimeLimits' own default (4 ms) is a
@@ -81,12 +83,12 @@ class PlannerSettings:
         0, 'Processes retiming the paths of a plan in parallel (0: one per CPU core, at most '
         '4; 1: in the planning thread)', 0, 64)
     duplicate_distance: float = setting(
-        0.03, 'Paths whose mean distance to a more confident one is below this are dropped as '
-        'duplicates before retiming (m; 0: keep all)', 0.0, 1.0)
+        DEFAULT_DUPLICATE_DISTANCE, 'Paths whose mean distance to a more confident one is below '
+        'this are dropped as duplicates before retiming (m; 0: keep all)', 0.0, 1.0)
     duplicate_overlap: float = setting(
-        0.5, 'Paths with more than this share of their points within duplicate_distance of a '
-        'more confident one (spraying within 30 degrees of it) are dropped as duplicates: two '
-        'rasters of one face (1: off)', 0.0, 1.0)
+        DEFAULT_DUPLICATE_OVERLAP, 'Paths with more than this share of their points within '
+        'duplicate_distance of a more confident one (spraying within 30 degrees of it) are '
+        'dropped as duplicates: two rasters of one face (1: off)', 0.0, 1.0)
     retime_path_budget: float = setting(
         2.0, 'Longest retiming of one path (s; 0: no limit); a path over it is cut and '
         'reported', 0.0, 600.0)
