@@ -22,12 +22,12 @@ expert paints. Platt scaling fixes that without touching the ranking:
    with ``--tau auto`` then shift ``b`` so that exactly the expert's number of paths reaches
    0.5 on the fitting parts (:func:`count_shift`), counting only the paths the planner would
    publish (a duplicate of a more confident path is dropped before retiming,
-   :func:`foldpath_ros.metrics.scoring.duplicate_flags`; the shelves model kept 19.4 paths per
-   part of which the planner published 15.2 for the expert's 21.1): on windows and containers
-   even the loosest label (0.05) left the Platt fit keeping fewer paths than the expert (16.3
-   of 17.0, 4.0 of 5.0 per part), because the quality head scores some true strokes low; the shift
-   moves the cut down the same ranking, so AP is unchanged and the node keeps the count the
-   expert paints;
+   :func:`foldpath_ros.metrics.scoring.duplicate_flags`; the ninth session's shelves model
+   kept 19.4 paths per part on the test parts, of which the planner published 15.2, for the
+   expert's 21.1). On windows and containers even the loosest label (0.05) left the Platt fit
+   keeping fewer paths than the expert (16.3 of 17.0, 4.0 of 5.0 per part), because the
+   quality head scores some true strokes low; the shift moves the cut down the same ranking,
+   so AP is unchanged and the node keeps the count the expert paints;
 4. fold ``a`` and ``b`` into the confidence head's last linear layer
    (:func:`fold_into_head`), so the calibrated checkpoint is an ordinary checkpoint: the
    planner, the node and ``foldpath eval`` need nothing new, and its paths and ranking (hence
