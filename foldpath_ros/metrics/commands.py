@@ -45,9 +45,8 @@ def _add_scoring_arguments(parser):
                         'the predictions as they are, the paper)')
     parser.add_argument('--duplicate-distance', type=float, default=None,
                         help='a prediction above the threshold whose mean distance to a more '
-                        'confident one is below this (m) paints nothing in the coverage '
-                        "simulation, as the planner drops it (default 0.03, the planner's; "
-                        '0: keep all)')
+                        'confident one is below this (m) is left out of PCD and coverage, as '
+                        "the planner drops it (default 0.03, the planner's; 0: keep all)")
     parser.add_argument('--duplicate-overlap', type=float, default=None,
                         help='likewise one with more than this share of its points within '
                         '--duplicate-distance of a more confident one (default 0.5, the '

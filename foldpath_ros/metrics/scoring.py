@@ -93,15 +93,15 @@ class ScoreOptions:
         'scan of the part, by at most this, before scoring (m; 0: as they are)', 0.0, 0.5)
 
     # As the planner does (PlannerSettings.duplicate_distance, duplicate_overlap): the paths
-    # above the threshold that repeat a more confident one are left out of coverage.
+    # above the threshold that repeat a more confident one are left out of PCD and coverage.
     duplicate_distance: float = setting(
         DEFAULT_DUPLICATE_DISTANCE, 'Predictions above the threshold whose mean distance to a '
-        'more confident one is below this paint nothing in the coverage simulation (m; 0: '
-        'keep all)', 0.0, 1.0)
+        'more confident one is below this are left out of PCD and coverage, as the planner '
+        'drops them (m; 0: keep all)', 0.0, 1.0)
     duplicate_overlap: float = setting(
         DEFAULT_DUPLICATE_OVERLAP, 'Predictions above the threshold with more than this share '
-        'of their points within duplicate_distance of a more confident one paint nothing in '
-        'the coverage simulation (1: off)', 0.0, 1.0)
+        'of their points within duplicate_distance of a more confident one are left out of '
+        'PCD and coverage (1: off)', 0.0, 1.0)
 
     def __post_init__(self):
         """Validate every field, naming it."""
@@ -150,13 +150,9 @@ def _duplicate_mask(prediction, options):
     prediction is a duplicate does not depend on the threshold: at any threshold it publishes
     exactly the predictions above it that are not flagged here.
     """
-    confidences = np.asarray(prediction.confidences, dtype=np.float64)
-    order = np.argsort(-confidences, kind='stable')
-    smoothed = [smooth_path(prediction.paths[k], options.path_smoothing) for k in order]
-    kept, _ = suppress_duplicates(smoothed, options.duplicate_distance,
-                                  options.duplicate_overlap)
-    mask = np.ones(len(order), dtype=bool)
-    mask[order[kept]] = False
+    published, _ = _published(prediction, np.arange(len(prediction.paths)), options)
+    mask = np.ones(len(prediction.paths), dtype=bool)
+    mask[published] = False
     return mask
 
 
@@ -187,7 +183,7 @@ def duplicate_flags(pred_root, data_root, category, split='train', options=None)
 
 def _published(prediction, keep, options):
     """
-    Return ``(indices, paths)``: of ``keep``, what the planner would paint, duplicates out.
+    Return ``(indices, paths)``: of ``keep``, what the planner would publish, duplicates out.
 
     ``keep`` (K,) indices into ``prediction.paths``; they are taken most confident first, as
     the planner takes its candidates, low-pass filtered (``options.path_smoothing``), and each
@@ -196,7 +192,9 @@ def _published(prediction, keep, options):
     survivors' indices into ``prediction.paths``, most confident first; ``paths`` their
     filtered poses.
     """
-    order = np.asarray(keep)[np.argsort(-prediction.confidences[keep], kind='stable')]
+    keep = np.asarray(keep, dtype=np.int64)
+    confidences = np.asarray(prediction.confidences, dtype=np.float64)
+    order = keep[np.argsort(-confidences[keep], kind='stable')]
     smoothed = [smooth_path(prediction.paths[k], options.path_smoothing) for k in order]
     kept, _ = suppress_duplicates(smoothed, options.duplicate_distance,
                                   options.duplicate_overlap)
