@@ -7,7 +7,7 @@ from foldpath_ros.data import paintnet
 from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import predictions as layout
 from foldpath_ros.metrics import retrieval
-from foldpath_ros.metrics.scoring import duplicate_flags, ScoreOptions
+from foldpath_ros.metrics.scoring import fscore_matrices, ScoreOptions
 import numpy as np
 import pytest
 import trimesh
@@ -301,8 +301,9 @@ def test_duplicates_count_as_paths_but_paint_no_coverage(dataset, tmp_path):
     # twice the film on the same strokes lifts their thin edges over the painted threshold
     assert both['coverage'] > half['coverage']
     # the same test for calibration, over every prediction: the reversed copies are flagged
-    flags = duplicate_flags(tmp_path / 'twice', dataset, 'cuboids', 'test')
+    *_, flags = fscore_matrices(tmp_path / 'twice', dataset, 'cuboids', 'test',
+                                with_duplicates=True)
     assert [flag.tolist() for flag in flags] == [[False] * kept + [True] * kept] * len(flags)
-    off = duplicate_flags(tmp_path / 'twice', dataset, 'cuboids', 'test',
-                          ScoreOptions(duplicate_distance=0.0))
+    *_, off = fscore_matrices(tmp_path / 'twice', dataset, 'cuboids', 'test',
+                              ScoreOptions(duplicate_distance=0.0), with_duplicates=True)
     assert not any(flag.any() for flag in off)

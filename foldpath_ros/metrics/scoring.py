@@ -156,31 +156,6 @@ def _duplicate_mask(prediction, options):
     return mask
 
 
-def duplicate_flags(pred_root, data_root, category, split='train', options=None):
-    """
-    Return one ``(N,)`` bool array per part: the predictions the planner would drop as duplicates.
-
-    Over the first ``options.max_samples`` parts of ``split``, each prediction snapped as
-    :func:`fscore_matrices` snaps it (``options`` a :class:`ScoreOptions`), then low-pass
-    filtered and tested with ``options.duplicate_distance`` and ``duplicate_overlap``, as the
-    planner tests its candidates (:func:`_duplicate_mask`).
-    """
-    from foldpath_ros.data import paintnet
-
-    options = options or ScoreOptions()
-    names = paintnet.read_split(data_root, category, split)[:options.max_samples]
-    if not names:
-        raise ValueError(f'{data_root}/{category}: the {split} split is empty')
-    flags = []
-    for index, name in enumerate(names):
-        prediction = read_prediction(pred_root, category, name)
-        if options.surface_snap > 0 and prediction.paths:
-            sample = paintnet.read_sample(Path(data_root) / category / name)
-            prediction = _snapped(prediction, sample.mesh, index, options.surface_snap)
-        flags.append(_duplicate_mask(prediction, options))
-    return flags
-
-
 def _published(prediction, keep, options):
     """
     Return ``(indices, paths)``: of ``keep``, what the planner would publish, duplicates out.
@@ -234,13 +209,19 @@ def _ap_input(pred_root, data_root, category, name, index, options, scale):
     return sample, prediction, norm, pred_norm, gt_norm
 
 
-def fscore_matrices(pred_root, data_root, category, split='train', options=None):
+def fscore_matrices(pred_root, data_root, category, split='train', options=None,
+                    with_duplicates=False):
     """
     Return ``(fscores, confidences)`` of a category's predictions, one entry per sample.
 
     ``fscores[i]`` is the (N, G) F-score matrix :func:`score_category` ranks for AP (same
     snap, normalisation and tolerances, ``options`` a :class:`ScoreOptions`), ``confidences[i]``
     the (N,) confidences, over the first ``options.max_samples`` parts of ``split``.
+
+    ``with_duplicates``: return ``(fscores, confidences, duplicates)``, ``duplicates[i]`` (N,)
+    bool, the predictions the planner would drop as repeats of more confident ones (the same
+    snapped predictions, low-pass filtered and tested with ``options.duplicate_distance`` and
+    ``duplicate_overlap``, :func:`_duplicate_mask`), read and snapped once with the rest.
     """
     from foldpath_ros.data import paintnet
 
@@ -249,14 +230,18 @@ def fscore_matrices(pred_root, data_root, category, split='train', options=None)
     names = paintnet.read_split(data_root, category, split)[:options.max_samples]
     if not names:
         raise ValueError(f'{data_root}/{category}: the {split} split is empty')
-    inputs, confidences = [], []
+    inputs, confidences, duplicates = [], [], []
     for index, name in enumerate(names):
         _, prediction, _, pred_norm, gt_norm = _ap_input(pred_root, data_root, category, name,
                                                          index, options, scale)
         inputs.append((pred_norm, gt_norm))
         confidences.append(np.asarray(prediction.confidences, dtype=np.float64))
+        if with_duplicates:
+            duplicates.append(_duplicate_mask(prediction, options))
     fscores = ap_dtw.dataset_fscores(inputs, workers=options.workers, delta=options.delta,
                                      theta_deg=options.theta_deg)
+    if with_duplicates:
+        return fscores, confidences, duplicates
     return fscores, confidences
 
 

@@ -22,7 +22,7 @@ expert paints. Platt scaling fixes that without touching the ranking:
    with ``--tau auto`` then shift ``b`` so that exactly the expert's number of paths reaches
    0.5 on the fitting parts (:func:`count_shift`), counting only the paths the planner would
    publish (a duplicate of a more confident path is dropped before retiming,
-   :func:`foldpath_ros.metrics.scoring.duplicate_flags`; the ninth session's shelves model
+   :func:`foldpath_ros.metrics.scoring.fscore_matrices`; the ninth session's shelves model
    kept 19.4 paths per part on the test parts, of which the planner published 15.2, for the
    expert's 21.1). On windows and containers even the loosest label (0.05) left the Platt fit
    keeping fewer paths than the expert (16.3 of 17.0, 4.0 of 5.0 per part), because the
@@ -109,7 +109,7 @@ def fit_calibration(fscores, confidences, tau=None, duplicates=None):
 
     ``duplicates`` (one (N,) bool vector per part, None: none) flags the predictions the
     planner drops as repeats of more confident ones
-    (:func:`foldpath_ros.metrics.scoring.duplicate_flags`): every count above (the one ``tau``
+    (:func:`foldpath_ros.metrics.scoring.fscore_matrices`): every count above (the one ``tau``
     is chosen by, the count shift's, before and after) is then of the paths the planner would
     publish, so that 0.5 keeps the expert's number of distinct strokes; duplicates still enter
     the Platt fit, as the false strokes AP counts them as.

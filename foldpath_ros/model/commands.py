@@ -196,7 +196,7 @@ def run_calibrate(args):
     import tempfile
 
     from foldpath_ros.metrics.commands import predict_checkpoint
-    from foldpath_ros.metrics.scoring import duplicate_flags, fscore_matrices, ScoreOptions
+    from foldpath_ros.metrics.scoring import fscore_matrices, ScoreOptions
     from foldpath_ros.model.checkpoint import load_checkpoint, save_checkpoint
 
     from .calibration import fit_calibration, fold_into_head
@@ -216,11 +216,11 @@ def run_calibrate(args):
         predict_checkpoint(args.checkpoint, args.data, args.split, categories, predictions,
                            max_samples=args.max_samples)
         for category in categories:
-            matrices, values = fscore_matrices(predictions, args.data, category, args.split,
-                                               options)
+            matrices, values, flags = fscore_matrices(predictions, args.data, category,
+                                                      args.split, options, with_duplicates=True)
             fscores += matrices
             confidences += values
-            duplicates += duplicate_flags(predictions, args.data, category, args.split, options)
+            duplicates += flags
     fit = fit_calibration(fscores, confidences, tau, duplicates)
     summary = dict(fit, tau_option=args.tau, data=str(args.data), split=args.split,
                    categories=categories, calibrated_from=str(args.checkpoint))
