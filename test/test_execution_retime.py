@@ -121,7 +121,8 @@ def test_limits_reject_non_positive_or_non_finite(name, value):
         RetimeLimits(**{name: value})
 
 
-@pytest.mark.parametrize('name', ['overtravel', 'position_noise', 'direction_noise'])
+@pytest.mark.parametrize('name', ['overtravel', 'position_noise', 'direction_noise',
+                                  'position_smoothing'])
 def test_limits_reject_negative_extras(name):
     with pytest.raises(ValueError, match=name):
         RetimeLimits(**{name: -0.01})
@@ -259,6 +260,31 @@ def test_noisy_raster_keeps_limits_and_spray_speed():
     in_band = np.abs(speed - limits.spray_speed) <= SPRAY_SPEED_BAND * limits.spray_speed
     assert length_fraction(trajectory.positions, on, in_band) >= 0.9
     assert length_fraction(trajectory.positions, on, trajectory.spraying) >= 0.9
+
+
+def test_position_smoothing_straightens_a_wobbling_raster_within_its_allowance():
+    # A network raster's passes wobble by a millimetre in the face's plane over centimetres:
+    # smooth enough that the noise estimate sees nothing, yet its third derivative at the
+    # spray speed is jerk (|p'''| v^3 = 1 mm (2 pi / 6 cm)^3 (0.3 m/s)^3 ~ 31 m/s^3 > 20).
+    path = raster_path(PASSES, WIDTH, PITCH, 0.004)
+    on_pass = (path[:, 0] >= 0.0) & (path[:, 0] <= WIDTH)
+    x = path[on_pass, 0]
+    path[on_pass, 1] += 1e-3 * np.sin(2 * math.pi * x / 0.06) * np.sin(math.pi * x / WIDTH)
+    sprayed = {}
+    for smoothing in (0.0, 2.5e-3):
+        limits = RetimeLimits(position_smoothing=smoothing)
+        trajectory = retime_path(path, limits)
+        assert_within_limits(trajectory, limits)
+        assert trajectory.max_deviation <= limits.max_deviation + 3 * smoothing + 1e-9
+        on, _ = pass_mask(trajectory.positions)
+        sprayed[smoothing] = length_fraction(trajectory.positions, on, trajectory.spraying)
+    assert sprayed[0.0] < 0.3  # the gun fires on a few stretches between the wobbles
+    assert sprayed[2.5e-3] >= 0.9  # as on the clean raster
+    # A clean raster loses nothing to the smoothing.
+    clean = retime_path(raster_path(PASSES, WIDTH, PITCH, 0.004),
+                        RetimeLimits(position_smoothing=2.5e-3))
+    on, _ = pass_mask(clean.positions)
+    assert length_fraction(clean.positions, on, clean.spraying) >= 0.9
 
 
 def test_spraying_flag_is_the_speed_band():

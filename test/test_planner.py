@@ -12,6 +12,9 @@ from checkpoints import TINY_MODEL, write_tiny_checkpoint
 from foldpath_ros import cli
 from foldpath_ros.data.parts import make_part
 from foldpath_ros.data.surface import sample_surface
+from foldpath_ros.execution import RetimeLimits
+from foldpath_ros.execution.geometry import NOISE_DEVIATION_SIGMAS
+from foldpath_ros.execution.limits import NETWORK_POSITION_SMOOTHING
 from foldpath_ros.model.checkpoint import CheckpointError
 from foldpath_ros.planner import Plan, PlanInputError, Planner, PlannerSettings
 import numpy as np
@@ -78,6 +81,15 @@ def test_settings_map_to_retime_limits():
     limits = PlannerSettings().replace(spray_speed=0.4, max_jerk=15.0, control_period=0.02)\
         .limits
     assert (limits.spray_speed, limits.max_jerk, limits.control_period) == (0.4, 15.0, 0.02)
+
+
+def test_network_paths_are_retimed_with_position_smoothing():
+    """The planner smooths its (network) paths in the retimer; the retimer alone does not."""
+    assert PlannerSettings().limits.position_smoothing == NETWORK_POSITION_SMOOTHING > 0
+    assert RetimeLimits().position_smoothing == 0.0
+    assert PlannerSettings().replace(position_smoothing=0.0).limits.position_smoothing == 0.0
+    with pytest.raises(ValueError, match='position_smoothing'):
+        PlannerSettings().replace(position_smoothing=-1e-3)
 
 
 def test_prepare_points_validation(planner, points):
@@ -158,11 +170,19 @@ def test_execution_order_and_transit(plan):
 
 
 def test_trajectories_follow_their_paths(plan):
-    """Each retimed trajectory starts/ends at its path's ends, within the retimer's limits."""
+    """
+    Each retimed trajectory starts/ends at its path's ends, within the retimer's limits.
+
+    The deviation bound: ``max_deviation`` plus 3 standard deviations of the smoothing the
+    retimer applies (at most the larger of ``position_noise`` and ``position_smoothing``).
+    """
     settings = plan.settings
+    limits = settings.limits
+    bound = limits.max_deviation + NOISE_DEVIATION_SIGMAS * max(limits.position_noise,
+                                                                limits.position_smoothing)
     for path, trajectory in zip(plan.paths, plan.trajectories):
-        assert np.linalg.norm(trajectory.positions[0] - path[0, :3]) < 5e-3
-        assert np.linalg.norm(trajectory.positions[-1] - path[-1, :3]) < 5e-3
+        assert np.linalg.norm(trajectory.positions[0] - path[0, :3]) < bound
+        assert np.linalg.norm(trajectory.positions[-1] - path[-1, :3]) < bound
         assert trajectory.max_speed <= settings.limits.spray_speed * (1 + 1e-6)
         np.testing.assert_allclose(np.diff(trajectory.t), settings.limits.control_period,
                                    atol=1e-9)

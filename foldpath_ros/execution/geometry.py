@@ -204,7 +204,9 @@ def fit_geometry(poses, first_row, last_row, limits, smoothing, weights):
     u_in = np.concatenate([[0.0], np.cumsum(chords)])
     u_in /= u_in[-1]
     estimate_p, estimate_d = _noise_estimate(positions, poses[:, 3:])
-    sigma_p = min(limits.position_noise, estimate_p)
+    # position_smoothing widens the deviation bound like noise: within max_deviation alone the
+    # reweighting undoes it (measured, bench/bench_spray_band.py: no coverage gained).
+    sigma_p = max(min(limits.position_noise, estimate_p), limits.position_smoothing)
     sigma_d = min(limits.direction_noise, estimate_d)
     sigma_p = sigma_p if sigma_p > NOISE_FLOOR_POSITION else 0.0
     sigma_d = sigma_d if sigma_d > NOISE_FLOOR_DIRECTION else 0.0

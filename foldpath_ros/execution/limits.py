@@ -25,6 +25,18 @@ class RetimeError(ValueError):
     """A path that cannot be retimed within the limits (or whose fit degenerated)."""
 
 
+#: ``position_smoothing`` (m) for network paths: the planner's default and the coverage
+#: scoring's for predictions. Issue 12, twelfth session: ``python bench/bench_spray_band.py``
+#: on the training split (20 parts per category, coverage on 10) at 0 / 1.5 / 2.5 / 4 / 6 mm:
+#: coverage 86.9 / 88.6 / 90.1 / 89.3 / 87.9 % (cuboids), 91.3 / 95.8 / 95.9 / 96.0 / 96.1
+#: (windows), 69.6 / 75.4 / 74.3 / 78.7 / 76.5 (shelves), 81.3 / 85.6 / 87.3 / 87.4 / 87.7
+#: (containers); 2.5 mm is the knee in three of four, and keeps the accepted deviation at
+#: 12.5 mm (``max_deviation`` + 3 standard deviations), a twelfth of the spray fan. A perfect
+#: prediction (the expert's paths at 384 even poses) pays for it: 98.1 / 99.9 / 99.0 / 99.1 %
+#: without, 95.8 / 99.7 / 93.3 / 98.0 % with; rerun the bench as the model gets better.
+NETWORK_POSITION_SMOOTHING = 0.0025
+
+
 @dataclass(frozen=True)
 class RetimeLimits:
     """
@@ -59,6 +71,12 @@ class RetimeLimits:
     direction_noise: float = setting(
         math.radians(1.0), 'Largest noise of the input spray directions that is smoothed '
         'away (rad, standard deviation per component)', 0.0)
+    # At least this much smoothing, however clean the path looks: a network path's passes
+    # wobble by 1-3 mm over centimetres, smooth enough that the noise estimate misses it, and
+    # that wobble's third derivative alone caps the speed below the spraying band.
+    position_smoothing: float = setting(
+        0.0, 'Smoothing applied to the deposition points even where the path looks clean '
+        '(m, standard deviation per coordinate; 0: only the estimated noise)', 0.0, 0.02)
     # Noisy vertices lie off the true path themselves, hence the 3 standard deviations.
     max_deviation: float = setting(
         5e-3, 'Largest accepted distance between the trajectory and the input polyline, '

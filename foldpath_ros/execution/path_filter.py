@@ -52,6 +52,11 @@ from scipy.ndimage import gaussian_filter1d
 
 # The planner's default sigma (m): expert cuboid paths filtered so keep 99 % of their paint
 # coverage (94 % at 2 cm). The planner and the coverage scoring both start from it.
+# Re-measured with the retimer's 2.5 mm position smoothing (issue 12, twelfth session; the
+# shipped set's predictions on 20 training parts per category, coverage on 10, `foldpath
+# score --path-smoothing S --position-smoothing 0.0025`) at S = 0 / 0.75 / 1.5 cm: cuboids
+# 87.8 / 87.8 / 90.1 %, windows 95.9 / 95.8 / 95.9, shelves 73.0 / 75.1 / 74.3, containers
+# 75.1 / 85.8 / 87.3: the two smoothings add up, and 1.5 cm stays.
 DEFAULT_SIGMA = 0.015
 # Grid spacing of the filter, as a fraction of sigma.
 GRID_FRACTION = 0.25

@@ -11,7 +11,10 @@ A network path is a list of poses ``(T, 6)``: deposition points (m) and unit spr
    estimate from the data (median distance of each deposition point from its neighbours'
    chord; median third difference of the directions), so a
    clean path is interpolated and a noisy one smoothed -- an interpolating spline would turn
-   pose noise into curvature noise that pins the speed low. If the smoothed curve strays more
+   pose noise into curvature noise that pins the speed low. ``position_smoothing`` raises the
+   position level to at least its value whatever the estimate says (the planner's network
+   paths: their passes wobble by millimetres over centimetres, which the estimate, built for
+   pose-to-pose noise, misses), and the deviation bound with it. If the smoothed curve strays more
    than ``max_deviation`` from the input polyline, the deposition points it strays from are
    reweighted and the fit repeated; the last attempt interpolates. A degenerate fit (a cusp,
    a direction collapsing to zero) is refitted likewise.

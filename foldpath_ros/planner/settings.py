@@ -14,6 +14,7 @@ import math
 from foldpath_ros.checks import setting, validate
 from foldpath_ros.data.parts import CATEGORIES
 from foldpath_ros.execution import auto_workers, RetimeLimits
+from foldpath_ros.execution.limits import NETWORK_POSITION_SMOOTHING
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
                                                 DEFAULT_DUPLICATE_OVERLAP)
@@ -26,8 +27,14 @@ PLANNER_CONTROL_PERIOD = 0.01
 
 
 def planner_limits():
-    """Return the planner's default retiming limits: ``RetimeLimits`` at 10 ms."""
-    return RetimeLimits(control_period=PLANNER_CONTROL_PERIOD)
+    """
+    Return the planner's default retiming limits: ``RetimeLimits`` at 10 ms.
+
+    Its paths are the network's, so they are smoothed by at least
+    :data:`~foldpath_ros.execution.limits.NETWORK_POSITION_SMOOTHING` (their passes' wobble).
+    """
+    return RetimeLimits(control_period=PLANNER_CONTROL_PERIOD,
+                        position_smoothing=NETWORK_POSITION_SMOOTHING)
 
 
 @dataclass(frozen=True)

@@ -97,7 +97,7 @@ class Spec:
 
 #: The retiming limits the node exposes (the rest keep RetimeLimits' defaults).
 LIMIT_PARAMETERS = ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_velocity',
-                    'max_angular_acceleration', 'control_period')
+                    'max_angular_acceleration', 'control_period', 'position_smoothing')
 #: Parameters that map onto PlannerSettings (``PlannerSettings.replace`` names).
 SETTINGS_PARAMETERS = (
     'category', 'category_min_probability', 'confidence_threshold', 'max_paths',
