@@ -42,7 +42,8 @@ def test_oracle_predictions_score_perfectly(dataset, tmp_path):
     write_gt_as_predictions(dataset, tmp_path / 'pred')
     assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
                  '--out', str(tmp_path / 'report'), '--no-progress', '--no-figures',
-                 '--path-smoothing', '0', '--surface-snap', '0']) == 0
+                 '--path-smoothing', '0', '--surface-snap', '0', '--position-smoothing',
+                 '0']) == 0
     summary = read_report(tmp_path / 'report')
     assert summary['AP_DTW'] == pytest.approx(100.0)
     assert summary['AP_DTW_50'] == pytest.approx(100.0)
@@ -60,7 +61,9 @@ def test_surface_snap_brings_offset_predictions_back_and_keeps_perfect_ones(data
     The expert's paths 25 mm in front of the faces score low; snapped onto a scan, high.
 
     Snapped as they are, the perfect (unshifted) ones keep AP 100 and, with the planner's
-    low-pass, their coverage (the few poses at edges move by millimetres).
+    low-pass, their coverage (the few poses at edges move by millimetres). Their coverage is
+    scored without ``position_smoothing``, which is for the network's wobble and costs these
+    exact rasters a few points (94.7 % with its default here), to see the snap alone.
     """
     write_gt_as_predictions(dataset, tmp_path / 'perfect')
     for name in paintnet.read_split(dataset, 'cuboids', 'test'):
@@ -76,7 +79,8 @@ def test_surface_snap_brings_offset_predictions_back_and_keeps_perfect_ones(data
         out = tmp_path / f'{pred}_{snap}'
         assert main(['score', '--pred', str(tmp_path / pred), '--data', str(dataset),
                      '--out', str(out), '--no-progress', '--no-figures', '--surface-snap',
-                     snap] + ([] if coverage else ['--no-coverage'])) == 0
+                     snap] + (['--position-smoothing', '0'] if coverage else
+                              ['--no-coverage'])) == 0
         summaries[pred, snap] = read_report(out)
         settings = json.loads((out / 'report.json').read_text())['settings']
         assert settings['surface_snap_m'] == float(snap)
@@ -90,26 +94,39 @@ def test_surface_snap_brings_offset_predictions_back_and_keeps_perfect_ones(data
 
 
 def test_coverage_retimes_predictions_through_the_planner_low_pass(dataset, tmp_path):
-    """Zigzagged GT paints little when retimed raw, much more after the planner's low-pass."""
+    """
+    Zigzagged GT paints little when retimed raw, much more through the planner's smoothing.
+
+    The expert's poses with 2 mm of white noise: retimed as they are (``--path-smoothing 0
+    --position-smoothing 0``) the retimer crawls along the zigzag, off the spraying band, and
+    paints almost nothing (0.0 % on this cuboid when measured). With the planner's defaults
+    (the 1.5 cm path low-pass and the 2.5 mm position smoothing) it paints about 70 %.
+    """
     rng = np.random.default_rng(0)
     for name in paintnet.read_split(dataset, 'cuboids', 'test'):
         paths = []
         for path in paintnet.read_sample(dataset / 'cuboids' / name).paths:
             noisy = np.asarray(path, dtype=np.float64).copy()
-            noisy[:, :3] += rng.normal(scale=2e-3, size=(len(noisy), 3))  # 1 cm poses
+            noisy[:, :3] += rng.normal(scale=2e-3, size=(len(noisy), 3))
             paths.append(noisy)
         layout.write_prediction(tmp_path / 'pred', 'cuboids', name, paths,
                                 np.full(len(paths), 0.9))
     coverage = {}
-    for sigma in ('0', '0.015'):
-        out = tmp_path / f'report_{sigma}'
+    for label, flags in (('raw', ['--path-smoothing', '0', '--position-smoothing', '0']),
+                         ('planner', [])):
+        out = tmp_path / f'report_{label}'
         assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
                      '--out', str(out), '--no-progress', '--no-figures', '--max-samples', '1',
-                     '--path-smoothing', sigma]) == 0
-        coverage[sigma] = read_report(out)['coverage']
+                     *flags]) == 0
+        coverage[label] = read_report(out)['coverage']
         settings = json.loads((out / 'report.json').read_text())['settings']
-        assert settings['path_smoothing_m'] == float(sigma)
-    assert coverage['0.015'] > coverage['0'] + 20.0, coverage
+        if label == 'raw':
+            assert settings['path_smoothing_m'] == 0.0
+            assert settings['position_smoothing_m'] == 0.0
+        else:
+            assert settings['path_smoothing_m'] > 0.0
+            assert settings['position_smoothing_m'] > 0.0
+    assert coverage['planner'] > coverage['raw'] + 20.0, coverage
 
 
 def test_coverage_retimes_with_the_limits_given(dataset, tmp_path, capsys):
@@ -117,8 +134,10 @@ def test_coverage_retimes_with_the_limits_given(dataset, tmp_path, capsys):
     A wobble the low-pass keeps slows the gun below its band at the default jerk limit.
 
     The expert's paths with a 3 mm, 6 cm sideways wobble (in the face, about 0.9 mm after the
-    planner's low-pass) need about 1,000 m/s^3 of jerk per (m/s)^3: at 20 m/s^3 the retimer
-    slows them to about 0.24 m/s, off the spraying band, at 100 it keeps 0.3 m/s.
+    planner's low-pass) need about 1,000 m/s^3 of jerk per (m/s)^3: retimed as they are
+    (``--position-smoothing 0``), at 20 m/s^3 the retimer slows them to about 0.24 m/s, off the
+    spraying band, at 100 it keeps 0.3 m/s. The planner's default position smoothing (2.5
+    mm) straightens the wobble at 20 m/s^3 too.
     """
     for name in paintnet.read_split(dataset, 'cuboids', 'test'):
         paths = []
@@ -135,18 +154,22 @@ def test_coverage_retimes_with_the_limits_given(dataset, tmp_path, capsys):
         layout.write_prediction(tmp_path / 'pred', 'cuboids', name, paths,
                                 np.full(len(paths), 0.9))
     coverage = {}
-    for limits in ([], ['--retime', 'max_jerk=100']):
+    raw = ['--position-smoothing', '0']
+    for limits in (raw, raw + ['--retime', 'max_jerk=100'], []):
         out = tmp_path / f'report_{len(limits)}'
         assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
                      '--out', str(out), '--no-progress', '--no-figures', '--max-samples', '1']
                     + limits) == 0
         coverage[len(limits)] = read_report(out)['coverage']
         settings = json.loads((out / 'report.json').read_text())['settings']
-        assert settings['retime_limits']['max_jerk'] == (100.0 if limits else 20.0)
+        assert settings['retime_limits']['max_jerk'] == (100.0 if len(limits) == 4 else 20.0)
         assert settings['retime_limits']['spray_speed'] == 0.3
-    assert coverage[2] > coverage[0] + 10.0, coverage
+        assert settings['position_smoothing_m'] == (0.0 if limits else 0.0025)
+    assert coverage[4] > coverage[2] + 10.0, coverage
+    assert coverage[0] > coverage[2] + 10.0, coverage
     for bad, message in (('max_jerks=1', 'KEY one of'), ('max_jerk', 'KEY=VALUE'),
-                         ('max_jerk=fast', 'not a number'), ('max_jerk=-1', 'max_jerk')):
+                         ('max_jerk=fast', 'not a number'), ('max_jerk=-1', 'max_jerk'),
+                         ('position_smoothing=0', '--position-smoothing')):
         assert main(['score', '--pred', str(tmp_path / 'pred'), '--data', str(dataset),
                      '--out', str(tmp_path / 'bad'), '--no-progress', '--retime', bad]) == 1
         assert message in capsys.readouterr().err

@@ -51,6 +51,11 @@ def _add_scoring_arguments(parser):
                         help='likewise one with more than this share of its points within '
                         '--duplicate-distance of a more confident one (default 0.5, the '
                         "planner's; 1: off)")
+    parser.add_argument('--position-smoothing', type=float, default=None,
+                        help='smoothing (m, standard deviation) the retimer applies to the '
+                        'predicted deposition points however clean they look, for coverage, '
+                        "as the planner does (default 0.0025, the planner's; 0: only the "
+                        'estimated noise); the expert paths are retimed as they are')
     parser.add_argument('--retime', action='append', default=[], metavar='KEY=VALUE',
                         help='a retimer limit for the coverage simulation, for the expert '
                         'paths and the predictions alike (a RetimeLimits field, e.g. '
@@ -154,11 +159,14 @@ def _retime_limits(args):
     """Return the RetimeLimits of the ``--retime KEY=VALUE`` options (defaults elsewhere)."""
     from foldpath_ros.execution import RetimeLimits
 
-    names = [f.name for f in dataclasses.fields(RetimeLimits)]
+    names = [f.name for f in dataclasses.fields(RetimeLimits) if f.name != 'position_smoothing']
     values = {}
     for assignment in args.retime:
         key, sep, text = assignment.partition('=')
         key = key.strip()
+        if key == 'position_smoothing':
+            raise ValueError('--retime position_smoothing: the predictions get it with '
+                             '--position-smoothing, the expert paths none')
         if not sep or key not in names:
             raise ValueError(f'--retime expects KEY=VALUE with KEY one of {", ".join(names)}, '
                              f'got {assignment!r}')
@@ -189,7 +197,8 @@ def _score_and_report(args, pred_dir, method, extra_settings):
     planner_like = {key: value for key, value in (
         ('path_smoothing', args.path_smoothing), ('surface_snap', args.surface_snap),
         ('duplicate_distance', args.duplicate_distance),
-        ('duplicate_overlap', args.duplicate_overlap)) if value is not None}
+        ('duplicate_overlap', args.duplicate_overlap),
+        ('position_smoothing', args.position_smoothing)) if value is not None}
     options = ScoreOptions(confidence_threshold=args.confidence_threshold,
                            coverage=not args.no_coverage,
                            coverage_samples=args.coverage_samples, workers=args.workers,
@@ -207,6 +216,7 @@ def _score_and_report(args, pred_dir, method, extra_settings):
                     surface_snap_m=options.surface_snap,
                     duplicate_distance_m=options.duplicate_distance,
                     duplicate_overlap=options.duplicate_overlap,
+                    position_smoothing_m=options.position_smoothing,
                     retime_limits=dataclasses.asdict(options.retime_limits))
     files = write_report(args.out, summaries, samples, method, settings,
                          figures=not args.no_figures)

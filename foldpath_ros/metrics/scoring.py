@@ -27,16 +27,19 @@ For each category of the data set, for the samples of a split (``test`` by defau
   planner's test, :func:`foldpath_ros.execution.suppress_duplicates`; two predictions of one
   stroke paint it once, so a duplicate adds no coverage), each retimed with the same limits,
   ``RetimeLimits()`` (the planner's limits, sampled at 4 ms rather than its 10 ms) unless
-  ``retime_limits`` says otherwise (:func:`foldpath_ros.execution.retime_all`: one retry with
+  ``retime_limits`` says otherwise, the predictions smoothed by the retimer at least as the
+  planner smooths them (``position_smoothing``, the passes' millimetre wobble; the expert's
+  exact rasters as they are) (:func:`foldpath_ros.execution.retime_all`: one retry with
   a relaxed deviation bound; predicted paths that still cannot be retimed paint nothing and
   are counted as ``retime_skipped``) and simulated on the part's mesh; coverage % and
   thickness CV averaged over samples.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from foldpath_ros.checks import setting, validate
 from foldpath_ros.execution import retime_all, RetimeLimits, smooth_path, suppress_duplicates
+from foldpath_ros.execution.limits import NETWORK_POSITION_SMOOTHING
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
                                                 DEFAULT_DUPLICATE_OVERLAP)
@@ -102,12 +105,23 @@ class ScoreOptions:
         DEFAULT_DUPLICATE_OVERLAP, 'Predictions above the threshold with more than this share '
         'of their points within duplicate_distance of a more confident one are left out of '
         'PCD and coverage (1: off)', 0.0, 1.0)
+    # As the planner does (its limits' position_smoothing): the predictions are retimed with
+    # retime_limits smoothed at least this much; the expert's reference with retime_limits.
+    position_smoothing: float = setting(
+        NETWORK_POSITION_SMOOTHING, 'Smoothing (m, standard deviation) the retimer applies '
+        'to the predicted deposition points however clean they look, for coverage (0: only '
+        'the estimated noise)', 0.0, 0.02)
 
     def __post_init__(self):
         """Validate every field, naming it."""
         validate(self)
         if self.theta_deg >= 180.0:
             raise ValueError(f'theta_deg must be below 180, got {self.theta_deg!r}')
+
+    @property
+    def prediction_limits(self):
+        """Return ``retime_limits`` with ``position_smoothing``: what the predictions get."""
+        return replace(self.retime_limits, position_smoothing=self.position_smoothing)
 
 
 @dataclass
@@ -309,7 +323,7 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         if do_coverage:
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
             reference_traj, _ = retime_all(sample.paths, options.retime_limits)
-            predicted_traj, skipped = retime_all(published, options.retime_limits)
+            predicted_traj, skipped = retime_all(published, options.prediction_limits)
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
