@@ -46,6 +46,9 @@ def register(subparsers):
     parser.add_argument('--path-smoothing', type=float, default=None,
                         help='Gaussian low-pass of each path along its arc length before '
                         'retiming, m (default 0.015; 0: the raw network poses)')
+    parser.add_argument('--ensemble-clouds', type=int, default=None,
+                        help='samplings of the cloud the network plans, its paths averaged '
+                        'per query (default 8; 1: one)')
     parser.add_argument('--retime-workers', type=int, default=None,
                         help='processes retiming the paths in parallel (default 0: one per '
                         'CPU core, at most 4; 1: in this process)')
@@ -74,7 +77,8 @@ def plan_command(args):
         ('confidence_threshold', args.threshold), ('max_paths', args.max_paths),
         ('num_waypoints', args.num_waypoints), ('spray_speed', args.spray_speed),
         ('control_period', args.control_period), ('path_smoothing', args.path_smoothing),
-        ('surface_snap', args.surface_snap), ('retime_workers', args.retime_workers))
+        ('surface_snap', args.surface_snap), ('retime_workers', args.retime_workers),
+        ('ensemble_clouds', args.ensemble_clouds))
         if value is not None}
     settings = PlannerSettings().replace(**changes)
     points, mesh = load_part_points(args.input, args.units, args.surface_points, args.seed)

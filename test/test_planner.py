@@ -280,10 +280,12 @@ def test_plan_command_writes_json_and_png(tmp_path, checkpoint, part, points, ca
         out, png = tmp_path / f'{source.stem}{source.suffix}.json', tmp_path / 'plan.png'
         code = cli.main(['plan', '--checkpoint', str(checkpoint), '--input', str(source),
                          '--out', str(out), '--png', str(png), '--threshold', '0.0',
-                         '--max-paths', '3', '--surface-snap', '0.02'])
+                         '--max-paths', '3', '--surface-snap', '0.02',
+                         '--ensemble-clouds', '2'])
         assert code == 0
         document = json.loads(out.read_text())
         assert document['settings']['surface_snap'] == 0.02
+        assert document['settings']['ensemble_clouds'] == 2
         assert document['num_paths'] == len(document['paths']) <= 3
         first = document['paths'][0]
         assert len(first['poses'][0]) == 6 and len(first['trajectory']['t']) > 1

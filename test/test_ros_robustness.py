@@ -400,7 +400,10 @@ def test_replan_answered_within_the_bound_during_a_burst(small_random, part_poin
     process = PlannerProcess(small_random, {
         'cloud_reliability': 'reliable', 'confidence_threshold': 0.0,
         'duplicate_distance': 0.0, 'path_smoothing': 0.0, 'num_waypoints': 1000,
-        'retime_plan_budget': budget, 'retime_path_budget': budget})
+        'retime_plan_budget': budget, 'retime_path_budget': budget,
+        # One sampling: the bound below assumes a network stage under 0.5 s, and eight
+        # samplings of 32 paths x 1000 waypoints run the path head 8x (seconds here).
+        'ensemble_clouds': 1})
     client = PlannerClient(process)
     answers = []
     caller = None

@@ -150,20 +150,30 @@ def test_regression_seeds_are_not_training_seeds(planner):
         recorder.check_not_training_seeds(metadata)
 
 
-def _independent_confidences(planner, cloud, input_points, model):
-    """Re-run normalise + FPS + ``model``'s confidence head by hand: ``(centre, conf (N,))``."""
+def _independent_confidences(planner, cloud, settings, model):
+    """
+    Re-run normalise + FPS + ``model``'s confidence head by hand: ``(centre, conf (N,))``.
+
+    With ``settings.ensemble_clouds`` K > 1 the mean over K samplings: the farthest points of
+    the whole cloud, then of the seeded random halves the planner draws.
+    """
     import torch
 
     from foldpath_ros.model.pointnet2 import farthest_point_sample
 
     centre = cloud.mean(axis=0)  # (3,)
     normalised = ((cloud - centre) / planner.normalization_scale).astype(np.float32)  # (M, 3)
+    count, wanted = len(normalised), settings.input_points
+    confidences = []
     with torch.inference_mode():
-        points = torch.from_numpy(normalised).unsqueeze(0)  # (1, M, 3)
-        picked = farthest_point_sample(points, input_points)  # (1, P)
-        sampled = points[0, picked[0]].unsqueeze(0)  # (1, P, 3)
-        confidences = model.confidence_head(model.prototypes(sampled)).sigmoid()  # (1, N)
-    return centre, confidences[0].double().numpy()
+        for member in range(settings.ensemble_clouds):
+            rows = np.arange(count) if member == 0 else np.sort(np.random.default_rng(
+                [count, member]).choice(count, max(wanted, count // 2), replace=False))
+            points = torch.from_numpy(normalised[rows]).unsqueeze(0)  # (1, H, 3)
+            picked = farthest_point_sample(points, wanted)  # (1, P)
+            sampled = points[0, picked[0]].unsqueeze(0)  # (1, P, 3)
+            confidences.append(model.confidence_head(model.prototypes(sampled)).sigmoid()[0])
+    return centre, torch.stack(confidences).mean(0).double().numpy()
 
 
 @pytest.mark.slow
@@ -194,7 +204,7 @@ def test_plan_shapes_and_selection(planner, measurements, category, seed):
     else:
         assert plan.extras['model'] == record['model'] == 'general'
         model = planner.model
-    centre, network = _independent_confidences(planner, cloud, settings.input_points, model)
+    centre, network = _independent_confidences(planner, cloud, settings, model)
     np.testing.assert_allclose(plan.centre, centre, rtol=0, atol=1e-9)
     confident = np.flatnonzero(network >= settings.confidence_threshold)
     expected = confident[np.argsort(-network[confident], kind='stable')][:settings.max_paths]

@@ -94,21 +94,38 @@ class PaintNetDataset:
             self._samples[index] = sample
         return sample
 
-    def __getitem__(self, index):
-        """Return the item dict of sample ``index`` (normalised cloud and paths)."""
+    def _normalization(self, sample):
+        return Normalization(centre_of(sample.mesh.vertices, sample.mesh.faces, self.centre),
+                             self.scale)
+
+    def _index(self, index):
         if not -len(self) <= index < len(self):
             raise IndexError(f'index {index} out of range for {len(self)} samples')
-        index = index % len(self)
+        return index % len(self)
+
+    def cloud(self, index, draw):
+        """
+        Return the normalised points, float32 (P, 3), of sample ``index``'s draw ``draw``.
+
+        Draw ``d`` is the cloud ``__getitem__`` gives in epoch ``d`` with
+        ``resample_each_epoch`` (draw 0: the fixed cloud); a test-time ensemble's samplings.
+        """
+        index = self._index(index)
+        sample = self.sample(index)
+        rng = np.random.default_rng([index, int(draw), 2])
+        return self._normalization(sample).to_model(sample_surface(
+            sample.mesh.vertices, sample.mesh.faces, self.num_points, rng)).astype(np.float32)
+
+    def __getitem__(self, index):
+        """Return the item dict of sample ``index`` (normalised cloud and paths)."""
+        index = self._index(index)
         category, name = self.samples[index]
         sample = self.sample(index)
-        norm = Normalization(centre_of(sample.mesh.vertices, sample.mesh.faces, self.centre),
-                             self.scale)
+        norm = self._normalization(sample)
         epoch = self.epoch if self.resample_each_epoch else 0
         points = self._clouds.get(index) if not self.resample_each_epoch else None
         if points is None:
-            rng = np.random.default_rng([index, epoch, 2])
-            points = norm.to_model(sample_surface(sample.mesh.vertices, sample.mesh.faces,
-                                                  self.num_points, rng)).astype(np.float32)
+            points = self.cloud(index, epoch)
             if self.cache and not self.resample_each_epoch:
                 self._clouds[index] = points
         return {

@@ -92,6 +92,10 @@ def register(subparsers):
     evaluate.add_argument('--category-min-probability', type=float, default=None,
                           help="below it the set's general model plans (default: the "
                           "planner's category_min_probability)")
+    evaluate.add_argument('--ensemble', type=int, default=None,
+                          help='clouds drawn per sample and planned together, the paths '
+                          "combined per query, as the planner's ensemble_clouds (default: "
+                          "the planner's; 1: one cloud, the paper's protocol)")
     evaluate.set_defaults(func=run_eval)
 
     score = subparsers.add_parser(
@@ -257,7 +261,7 @@ def run_baseline_retrieval(args):
 
 def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=None,
                        batch_size=4, device='cpu', progress=None, selection=None,
-                       model_category='auto', min_probability=0.8):
+                       model_category='auto', min_probability=0.8, ensemble=1):
     """
     Run a checkpoint on a split and write every query's path in the predictions layout.
 
@@ -271,18 +275,25 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     ``category``, ``category_min_probability``), never by the sample's known category, and
     ``selection`` (a dict, when given) receives ``{true category: {chosen model: count}}``.
 
+    ``ensemble`` > 1 plans each sample as the planner's ``ensemble_clouds`` does: that many
+    clouds of it (draws 0, 1, ... of ``PaintNetDataset.cloud``, all turned by draw 0's
+    canonical yaw), the model chosen on draw 0, the paths combined per query
+    (:func:`foldpath_ros.model.ensemble.predict_ensemble`).
+
     Returns
     -------
     the number of samples written.
 
     """
+    import numpy as np
     import torch
 
-    from foldpath_ros.data.canonical import from_canonical
+    from foldpath_ros.data.canonical import from_canonical, rotate_poses
     from foldpath_ros.data.normalize import Normalization
     from foldpath_ros.data.paintnet_dataset import network_batches, PaintNetDataset
     from foldpath_ros.metrics.predictions import write_prediction
     from foldpath_ros.model.checkpoint import load_checkpoint
+    from foldpath_ros.model.ensemble import predict_ensemble
     from foldpath_ros.model.model_set import is_model_set, load_model_set
 
     model_set = load_model_set(checkpoint, device=device) if is_model_set(checkpoint) else None
@@ -298,12 +309,28 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
                                   scale=loaded.normalization_scale, centre=loaded.centre)
         indices = list(range(len(dataset)))[:max_samples]
         wrap = progress or (lambda iterable, **_: iterable)
-        for items, batch in wrap(network_batches(dataset, indices, batch_size, canonical),
-                                 total=math.ceil(len(indices) / batch_size),
-                                 desc=f'{category}: predicting', unit='batch'):
+        batches = network_batches(dataset, indices, batch_size, canonical)
+        for start, (items, batch) in zip(range(0, len(indices), batch_size),
+                                         wrap(batches, total=math.ceil(len(indices) / batch_size),
+                                              desc=f'{category}: predicting', unit='batch')):
             points = batch['points'].to(device)  # (B, P, 3)
             with torch.no_grad():
-                if model_set is None:
+                if ensemble > 1:
+                    poses, confidences = [], []
+                    for b, index in enumerate(indices[start:start + batch_size]):
+                        rotation = items[b].get('rotation', np.eye(3))
+                        clouds = [points[b]] + [torch.from_numpy(
+                            rotate_poses(dataset.cloud(index, draw), rotation)).float().to(device)
+                            for draw in range(1, ensemble)]
+                        model = (loaded.model if model_set is None else _choose_in_set(
+                            model_set, points[b:b + 1], category, selection, model_category,
+                            min_probability))
+                        sample_poses, sample_confidences = predict_ensemble(
+                            model, torch.stack(clouds), s)
+                        poses.append(sample_poses)
+                        confidences.append(sample_confidences)
+                    poses, confidences = torch.cat(poses), torch.cat(confidences)
+                elif model_set is None:
                     poses, confidences = loaded.model(points, s)
                 else:
                     poses, confidences = _predict_with_set(
@@ -322,6 +349,16 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     return count
 
 
+def _choose_in_set(model_set, points, true_category, selection, model_category,
+                   min_probability):
+    """Return the set's model for one cloud ``points`` [1, P, 3]; count the choice."""
+    choice = model_set.choose(points, model_category, min_probability)
+    if selection is not None:
+        row = selection.setdefault(true_category, {})
+        row[choice.name] = row.get(choice.name, 0) + 1
+    return choice.model
+
+
 def _predict_with_set(model_set, points, s, true_category, selection, model_category,
                       min_probability):
     """Run each cloud of ``points`` [B, P, 3] through the set's choice; count the choices."""
@@ -329,11 +366,9 @@ def _predict_with_set(model_set, points, s, true_category, selection, model_cate
 
     poses, confidences = [], []
     for b in range(points.shape[0]):
-        choice = model_set.choose(points[b:b + 1], model_category, min_probability)
-        if selection is not None:
-            row = selection.setdefault(true_category, {})
-            row[choice.name] = row.get(choice.name, 0) + 1
-        sample_poses, sample_confidences = choice.model(points[b:b + 1], s)
+        model = _choose_in_set(model_set, points[b:b + 1], true_category, selection,
+                               model_category, min_probability)
+        sample_poses, sample_confidences = model(points[b:b + 1], s)
         poses.append(sample_poses)
         confidences.append(sample_confidences)
     return torch.cat(poses), torch.cat(confidences)
@@ -355,15 +390,16 @@ def run_eval(args):
 
         settings = PlannerSettings(category=args.category, **(
             {} if args.category_min_probability is None
-            else {'category_min_probability': args.category_min_probability}))
+            else {'category_min_probability': args.category_min_probability}), **(
+            {} if args.ensemble is None else {'ensemble_clouds': args.ensemble}))
         selection = {}
         count = predict_checkpoint(args.checkpoint, args.data, args.split, categories,
                                    pred_dir, args.max_samples, args.batch_size, args.device,
                                    progress, selection, settings.category,
-                                   settings.category_min_probability)
+                                   settings.category_min_probability, settings.ensemble_clouds)
         name = Path(args.checkpoint).name
         method = name[:-len(SUFFIX)] + '_set' if is_model_set(name) else Path(name).stem
-        extra = {'checkpoint': str(args.checkpoint)}
+        extra = {'checkpoint': str(args.checkpoint), 'ensemble': settings.ensemble_clouds}
         if selection:
             right = sum(row.get(true, 0) for true, row in selection.items())
             extra.update(model_category=settings.category,

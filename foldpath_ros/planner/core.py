@@ -256,14 +256,17 @@ class Planner:
         return (f'part size {extent:.3g} m (largest distance from its centroid) is {ratio:.3g}x '
                 f"the model's training scale {self.normalization_scale:.3g} m{hint}")
 
-    def network_input(self, cloud, settings=None, clock=None):
+    def network_input(self, cloud, settings=None, clock=None, members=1):
         """
         Return ``(cloud, frame, sampled)``: the network's input for finite ``cloud`` (M, 3) m.
 
         ``cloud`` comes back thinned to ``max_fps_input`` points when it had more; ``frame`` is
-        its :class:`NetworkFrame`; ``sampled`` the ``[1, P, 3]`` tensor of its
-        ``input_points`` farthest points in that frame, on the planner's device. ``clock``
-        (the plan's stage clock) gets its ``normalise`` and ``fps`` laps.
+        its :class:`NetworkFrame`; ``sampled`` the ``[members, P, 3]`` tensor, on the
+        planner's device, of ``input_points`` farthest points in that frame: of the whole
+        cloud (row 0), then of seeded random halves of it (the ensemble's other samplings,
+        :mod:`foldpath_ros.model.ensemble`; a cloud under twice ``input_points`` gives
+        ``input_points`` at random). ``clock`` (the plan's stage clock) gets its
+        ``normalise`` and ``fps`` laps.
         """
         import torch
 
@@ -281,7 +284,14 @@ class Planner:
         with torch.inference_mode():
             cloud_t = torch.from_numpy(normalised).unsqueeze(0)  # (1, M, 3)
             picked = farthest_point_sample(cloud_t, settings.input_points)  # (1, P)
-            sampled = cloud_t[0, picked[0]].unsqueeze(0).to(self.device)  # (1, P, 3)
+            rows = [cloud_t[0, picked[0]]]  # [(P, 3)]
+            half = max(settings.input_points, len(normalised) // 2)
+            for member in range(1, members):
+                generator = np.random.default_rng([len(normalised), member])
+                subset = cloud_t[:, np.sort(generator.choice(len(normalised), half,
+                                                             replace=False))]  # (1, H, 3)
+                rows.append(subset[0, farthest_point_sample(subset, settings.input_points)[0]])
+            sampled = torch.stack(rows).to(self.device)  # (members, P, 3)
         if clock is not None:
             clock.lap('fps')
         return cloud, frame, sampled
@@ -301,6 +311,7 @@ class Planner:
 
         from foldpath_ros.execution import estimate_cell_time, order_and_retime
         from foldpath_ros.execution import suppress_duplicates
+        from foldpath_ros.model.ensemble import predict_ensemble
 
         settings = self.resolved(settings)
         workers = settings.workers()
@@ -312,12 +323,17 @@ class Planner:
         size_warning = self.size_warning(points, settings)
         clock.lap('decode')
 
-        cloud, frame, sampled = self.network_input(cloud, settings, clock)
+        cloud, frame, sampled = self.network_input(cloud, settings, clock,
+                                                   settings.ensemble_clouds)
         with torch.inference_mode():
             s = torch.linspace(-1.0, 1.0, settings.num_waypoints, device=self.device)  # (T,)
-            choice = self.choose_model(sampled, settings)
-            poses, confidences = choice.model.predict(
-                sampled, s, confidence_threshold=settings.confidence_threshold)
+            choice = self.choose_model(sampled[:1], settings)
+            if len(sampled) > 1:
+                poses, confidences = predict_ensemble(
+                    choice.model, sampled, s, confidence_threshold=settings.confidence_threshold)
+            else:
+                poses, confidences = choice.model.predict(
+                    sampled, s, confidence_threshold=settings.confidence_threshold)
             poses = poses[0].float().cpu().numpy()  # (N, T, 6)
             confidences = confidences[0].float().cpu().numpy()  # (N,)
         clock.lap('network')

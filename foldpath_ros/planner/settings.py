@@ -55,6 +55,10 @@ class PlannerSettings:
     input_points: int = setting(
         None, "Points the cloud is farthest-point-sampled to (default: the model's training "
         'size)', 1, kind='int')
+    ensemble_clouds: int = setting(
+        8, 'Samplings of the scan the network plans (the farthest points of the whole cloud, '
+        'then of seeded random halves of it), averaged per query: trimmed mean of the paths, '
+        'mean of the confidences (1: one sampling)', 1, 32)
     category: str = setting(
         'auto', "Which model of a model set (X.set.json) plans: 'auto' (its selector reads the "
         "cloud), 'general' or a category; a single checkpoint plans every part",
