@@ -121,7 +121,7 @@ def expert_reference(parts, limits, coverage_samples):
 def line(label, row, parts, base=None):
     """Format one row, with ratios against ``base`` when given."""
     band = row['sprayed'] / max(row['window'], 1e-12)
-    text = (f'  {label:<16} band {band:6.3f}  spray {row["spray_s"] / parts:6.1f} s/part  '
+    text = (f'  {label:<22} band {band:6.3f}  spray {row["spray_s"] / parts:6.1f} s/part  '
             f'total {row["total_s"] / parts:6.1f} s/part  max dev {1e3 * row["deviation"]:5.1f} mm'
             f'  retime {row["seconds"] / parts:5.2f} s/part  refused {row["skipped"]}')
     if row['coverage']:
@@ -152,13 +152,21 @@ def main():
     parser.add_argument('--smoothing', default='0,0.0015,0.0025,0.004',
                         help='comma-separated position_smoothing values (m); the first is the '
                              'baseline')
+    parser.add_argument('--jerk-fraction', default=None,
+                        help="comma-separated shares of max_jerk the retimer's pointwise "
+                        'speed cap may take (zones.GEOMETRIC_JERK_FRACTION, set in this '
+                        'process for each block; default: its current value only); the '
+                        'first is the baseline')
     args = parser.parse_args()
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     from foldpath_ros.data.sampling import resample_path
     from foldpath_ros.execution import RetimeLimits, smooth_path
+    from foldpath_ros.execution import zones
     from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 
     values = [float(value) for value in args.smoothing.split(',')]
+    fractions = ([zones.GEOMETRIC_JERK_FRACTION] if args.jerk_fraction is None
+                 else [float(value) for value in args.jerk_fraction.split(',')])
     pred_root = args.pred
     if pred_root is None:
         from foldpath_ros.metrics.commands import predict_checkpoint
@@ -168,23 +176,33 @@ def main():
     limits = RetimeLimits()
     print(f'{args.split} split, first {args.max_samples} parts per category, coverage on '
           f'{args.coverage_samples}; limits {dataclasses.asdict(limits)}')
+    default_fraction = zones.GEOMETRIC_JERK_FRACTION
     for category in args.categories:
         parts = load_parts(pred_root, args.data, category, args.split, args.max_samples)
         coverage_samples = min(args.coverage_samples, len(parts))
-        expert, references = expert_reference(parts, limits, coverage_samples)
         print(f'{category} ({len(parts)} parts, '
               f'{sum(len(p) for _, p in parts) / len(parts):.1f} published paths/part):')
-        print(line('expert', expert, len(parts)))
         even = np.linspace(-1.0, 1.0, args.waypoints)
         oracle = [(sample, [smooth_path(resample_path(path, even), DEFAULT_SIGMA)
                             for path in sample.paths]) for sample, _ in parts]
-        for label, planned in (('network', parts), ('exact', oracle)):
-            base = None
-            for value in values:
-                row = measure(planned, dataclasses.replace(limits, position_smoothing=value),
-                              coverage_samples, references)
-                print(line(f'{label} {1e3 * value:.1f} mm', row, len(parts), base), flush=True)
-                base = base or row
+        bases = {}
+        for fraction in fractions:
+            zones.GEOMETRIC_JERK_FRACTION = fraction
+            try:
+                # the reference film is the expert's retimed with the same retimer
+                expert, references = expert_reference(parts, limits, coverage_samples)
+                print(line(f'expert j{fraction:g}', expert, len(parts), bases.get('expert')))
+                bases.setdefault('expert', expert)
+                for label, planned in (('network', parts), ('exact', oracle)):
+                    for value in values:
+                        row = measure(planned,
+                                      dataclasses.replace(limits, position_smoothing=value),
+                                      coverage_samples, references)
+                        print(line(f'{label} {1e3 * value:.1f} mm j{fraction:g}', row,
+                                   len(parts), bases.get(label)), flush=True)
+                        bases.setdefault(label, row)
+            finally:
+                zones.GEOMETRIC_JERK_FRACTION = default_fraction
 
 
 if __name__ == '__main__':

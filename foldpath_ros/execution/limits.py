@@ -33,7 +33,9 @@ class RetimeError(ValueError):
 #: (containers); 2.5 mm is the knee in three of four, and keeps the accepted deviation at
 #: 12.5 mm (``max_deviation`` + 3 standard deviations), a twelfth of the spray fan. A perfect
 #: prediction (the expert's paths at 384 even poses) pays for it: 98.1 / 99.9 / 99.0 / 99.1 %
-#: without, 95.8 / 99.7 / 93.3 / 98.0 % with; rerun the bench as the model gets better.
+#: without, 95.8 / 99.7 / 93.3 / 98.0 % with (at the jerk split of the time, 0.7; with
+#: ``zones.GEOMETRIC_JERK_FRACTION`` 0.4: 98.9 / - / 98.4 / 99.3 % with, windows not
+#: measured); rerun the bench as the model gets better.
 NETWORK_POSITION_SMOOTHING = 0.0025
 
 

@@ -14,7 +14,15 @@ from ruckig import Trajectory as RuckigTrajectory
 
 # Budget fractions of the pointwise speed caps (the rest is left to tangential ramps).
 LATERAL_ACCELERATION_FRACTION = 0.8
-GEOMETRIC_JERK_FRACTION = 0.7
+# The share of max_jerk the path's own third derivative may take at the capped speed
+# (|p'''| v^3); the rest is the ramps'. 0.4, not 0.7 (issue 12, twelfth session,
+# `python bench/bench_spray_band.py --pred PRED --smoothing 0.0025 --jerk-fraction
+# 0.7,0.5,0.4`, 10 training parts per category, coverage on 5): a lower cruise cap on wobbly
+# stretches leaves the ramps the jerk to get back to the spray speed, so the gun stays in its
+# band longer. Coverage 0.7 -> 0.4: network cuboids 92.8 -> 96.0 %, shelves 70.0 -> 77.5,
+# containers 83.9 -> 86.0; the expert's paths as a perfect prediction 95.8 -> 98.9, 92.5 ->
+# 98.4, 97.9 -> 99.3; the expert's cell time +2.4 / +3.5 / +3.3 %.
+GEOMETRIC_JERK_FRACTION = 0.4
 ANGULAR_VELOCITY_FRACTION = 0.95
 ANGULAR_ACCELERATION_FRACTION = 0.5
 # Cap ladder: spray_speed, then this (still spraying), then steps of SPEED_STEP.
