@@ -103,18 +103,22 @@ class PaintNetDataset:
             raise IndexError(f'index {index} out of range for {len(self)} samples')
         return index % len(self)
 
-    def cloud(self, index, draw):
+    def clouds(self, index, draws):
         """
-        Return the normalised points, float32 (P, 3), of sample ``index``'s draw ``draw``.
+        Return the normalised points, float32 (P, 3) each, of sample ``index``'s ``draws``.
 
         Draw ``d`` is the cloud ``__getitem__`` gives in epoch ``d`` with
         ``resample_each_epoch`` (draw 0: the fixed cloud); a test-time ensemble's samplings.
         """
         index = self._index(index)
         sample = self.sample(index)
+        norm = self._normalization(sample)
+        return [self._draw(index, sample, norm, draw) for draw in draws]
+
+    def _draw(self, index, sample, norm, draw):
         rng = np.random.default_rng([index, int(draw), 2])
-        return self._normalization(sample).to_model(sample_surface(
-            sample.mesh.vertices, sample.mesh.faces, self.num_points, rng)).astype(np.float32)
+        return norm.to_model(sample_surface(sample.mesh.vertices, sample.mesh.faces,
+                                            self.num_points, rng)).astype(np.float32)
 
     def __getitem__(self, index):
         """Return the item dict of sample ``index`` (normalised cloud and paths)."""
@@ -125,7 +129,7 @@ class PaintNetDataset:
         epoch = self.epoch if self.resample_each_epoch else 0
         points = self._clouds.get(index) if not self.resample_each_epoch else None
         if points is None:
-            points = self.cloud(index, epoch)
+            points = self._draw(index, sample, norm, epoch)
             if self.cache and not self.resample_each_epoch:
                 self._clouds[index] = points
         return {

@@ -276,7 +276,7 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     ``selection`` (a dict, when given) receives ``{true category: {chosen model: count}}``.
 
     ``ensemble`` > 1 plans each sample as the planner's ``ensemble_clouds`` does: that many
-    clouds of it (draws 0, 1, ... of ``PaintNetDataset.cloud``, all turned by draw 0's
+    clouds of it (draws 0, 1, ... of ``PaintNetDataset.clouds``, all turned by draw 0's
     canonical yaw), the model chosen on draw 0, the paths combined per query
     (:func:`foldpath_ros.model.ensemble.predict_ensemble`).
 
@@ -285,15 +285,13 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     the number of samples written.
 
     """
-    import numpy as np
     import torch
 
-    from foldpath_ros.data.canonical import from_canonical, rotate_poses
+    from foldpath_ros.data.canonical import from_canonical
     from foldpath_ros.data.normalize import Normalization
     from foldpath_ros.data.paintnet_dataset import network_batches, PaintNetDataset
     from foldpath_ros.metrics.predictions import write_prediction
     from foldpath_ros.model.checkpoint import load_checkpoint
-    from foldpath_ros.model.ensemble import predict_ensemble
     from foldpath_ros.model.model_set import is_model_set, load_model_set
 
     model_set = load_model_set(checkpoint, device=device) if is_model_set(checkpoint) else None
@@ -316,20 +314,11 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
             points = batch['points'].to(device)  # (B, P, 3)
             with torch.no_grad():
                 if ensemble > 1:
-                    poses, confidences = [], []
-                    for b, index in enumerate(indices[start:start + batch_size]):
-                        rotation = items[b].get('rotation', np.eye(3))
-                        clouds = [points[b]] + [torch.from_numpy(
-                            rotate_poses(dataset.cloud(index, draw), rotation)).float().to(device)
-                            for draw in range(1, ensemble)]
-                        model = (loaded.model if model_set is None else _choose_in_set(
-                            model_set, points[b:b + 1], category, selection, model_category,
-                            min_probability))
-                        sample_poses, sample_confidences = predict_ensemble(
-                            model, torch.stack(clouds), s)
-                        poses.append(sample_poses)
-                        confidences.append(sample_confidences)
-                    poses, confidences = torch.cat(poses), torch.cat(confidences)
+                    draws = [dataset.clouds(index, range(1, ensemble))
+                             for index in indices[start:start + batch_size]]
+                    poses, confidences = _predict_ensembles(
+                        loaded.model, model_set, points, items, draws, s, category, selection,
+                        model_category, min_probability)
                 elif model_set is None:
                     poses, confidences = loaded.model(points, s)
                 else:
@@ -347,6 +336,35 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
                 write_prediction(out, category, name, paths, confidences[b])
                 count += 1
     return count
+
+
+def _predict_ensembles(model, model_set, points, items, draws, s, true_category, selection,
+                       model_category, min_probability):
+    """
+    Run each cloud of ``points`` [B, P, 3] with its further ``draws`` as one ensemble.
+
+    ``draws[b]``: sample ``b``'s other clouds (normalised, as drawn), turned here by
+    ``items[b]``'s canonical rotation; ``model`` plans unless ``model_set`` chooses on
+    ``points[b]``. Returns ``(poses [B, N, T, 6], confidences [B, N])``.
+    """
+    import numpy as np
+    import torch
+
+    from foldpath_ros.data.canonical import rotate_poses
+    from foldpath_ros.model.ensemble import predict_ensemble
+
+    poses, confidences = [], []
+    for b, (item, others) in enumerate(zip(items, draws)):
+        rotation = item.get('rotation', np.eye(3))
+        clouds = [points[b]] + [torch.from_numpy(rotate_poses(cloud, rotation)).float().to(
+            points.device) for cloud in others]
+        chosen = model if model_set is None else _choose_in_set(
+            model_set, points[b:b + 1], true_category, selection, model_category,
+            min_probability)
+        sample_poses, sample_confidences = predict_ensemble(chosen, torch.stack(clouds), s)
+        poses.append(sample_poses)
+        confidences.append(sample_confidences)
+    return torch.cat(poses), torch.cat(confidences)
 
 
 def _choose_in_set(model_set, points, true_category, selection, model_category,
