@@ -19,7 +19,7 @@ COMMAND_MODULES = (
     data_commands,     # gen-data, show-sample
     train_commands,    # train
     metrics_commands,  # eval, score
-    model_commands,    # model-set
+    model_commands,    # model-set, calibrate, widen
     plan_command,      # plan
 )
 

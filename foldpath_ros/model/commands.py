@@ -15,7 +15,20 @@ accuracy on the test split is ``foldpath eval --checkpoint X.set.json``'s
 
 
 def register(subparsers):
-    """Add the ``model-set`` and ``calibrate`` parsers."""
+    """Add the ``model-set``, ``calibrate`` and ``widen`` parsers."""
+    widen = subparsers.add_parser(
+        'widen', help='copy a checkpoint into a wider architecture that computes the same',
+        description="Write a checkpoint of --config's architecture (widths that stay or "
+                    "double, everything else equal) whose network computes what --checkpoint's "
+                    'does, to warm-start a larger model (foldpath train --init); '
+                    'foldpath_ros/model/widen.py.')
+    widen.add_argument('--checkpoint', required=True, help='X.safetensors to widen')
+    widen.add_argument('--config', required=True, help='YAML preset of the wider architecture')
+    widen.add_argument('--seed', type=int, default=0,
+                       help="seed of the random split of copied inputs' weights (default 0)")
+    widen.add_argument('--out', required=True, help='widened checkpoint to write')
+    widen.set_defaults(func=run_widen)
+
     calibrate = subparsers.add_parser(
         'calibrate', help="Platt-scale a checkpoint's confidences (its paths and ranking kept)",
         description="Fit p = sigmoid(a z + b) on the confidence logits z of a checkpoint's "
@@ -239,6 +252,46 @@ def run_calibrate(args):
           f'{fit["paths_per_part_at_0.5_platt"]:.1f} -> {fit["paths_per_part_at_0.5_after"]:.1f} '
           f'(duplicates the planner drops left out: '
           f'{fit["paths_per_part_at_0.5_with_duplicates"]:.1f} with them)')
+    print(f'wrote {path}')
+    return 0
+
+
+def run_widen(args):
+    """Run ``foldpath widen``; returns the exit status."""
+    import torch
+
+    from foldpath_ros.model.checkpoint import load_checkpoint, save_checkpoint
+
+    from .config import load_config_file
+    from .model_set import is_model_set
+    from .widen import widen_model, WidenError, WIDEN_TOLERANCE
+
+    if is_model_set(args.checkpoint):
+        raise ValueError(f'--checkpoint {args.checkpoint}: a model set holds several '
+                         'checkpoints; widen one of them')
+    loaded = load_checkpoint(args.checkpoint)
+    config, _ = load_config_file(args.config)
+    wide = widen_model(loaded.model, config, seed=args.seed)
+    check = torch.Generator().manual_seed(args.seed)
+    points = torch.rand(1, config.num_points, 3, generator=check) - 0.5
+    s = torch.linspace(-1.0, 1.0, 32)
+    with torch.no_grad():
+        old_poses, old_confidences = loaded.model(points, s)
+        new_poses, new_confidences = wide(points, s)
+    gap = max(float((old_poses - new_poses).abs().max()),
+              float((old_confidences - new_confidences).abs().max()))
+    if not gap <= WIDEN_TOLERANCE:
+        raise WidenError(f'the widened network differs from {args.checkpoint} by {gap:.3g} on a '
+                         f'random cloud (more than {WIDEN_TOLERANCE:g}); nothing written')
+    metadata = dict(loaded.metadata, widened_from={
+        'path': str(args.checkpoint), 'config': str(args.config), 'seed': args.seed,
+        'max_output_change': gap})
+    path = save_checkpoint(args.out, wide, normalization_scale=loaded.normalization_scale,
+                           categories=loaded.categories, metadata=metadata)
+    count = sum(parameter.numel() for parameter in loaded.model.parameters())
+    wide_count = sum(parameter.numel() for parameter in wide.parameters())
+    print(f'widened {count:,} -> {wide_count:,} parameters; largest change of a pose or '
+          f'confidence on a random cloud {gap:.2e}')
     print(f'wrote {path}')
     return 0
 
