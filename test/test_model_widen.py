@@ -128,8 +128,8 @@ def test_cli_writes_a_loadable_checkpoint_that_keeps_the_input_conventions(tmp_p
     conventions = {'canonical_pose': True, 'centre': 'surface'}
     small = write_tiny_checkpoint(tmp_path, 'small', train_config=conventions)
     wide_yaml = tmp_path / 'wide.yaml'
-    wide_yaml.write_text(json.dumps({'model': json.loads(json.dumps(
-        dict(TINY_MODEL, width=64, decoder=dict(TINY_MODEL['decoder'], ffn_dim=64))))}))
+    wide_yaml.write_text(json.dumps({'model': dict(
+        TINY_MODEL, width=64, decoder=dict(TINY_MODEL['decoder'], ffn_dim=64))}))
     out = tmp_path / 'wide.safetensors'
     assert main(['widen', '--checkpoint', str(small), '--config', str(wide_yaml),
                  '--out', str(out)]) == 0

@@ -65,28 +65,35 @@ def _block_index(blocks, name, dim):
     return torch.cat(parts)
 
 
-def _copied(tensor, shape, name, input_blocks=None):
+def _copy_maps(name, old_shape, new_shape, input_blocks=None):
     """
-    Return ``tensor`` with every doubled dimension's channels copied (j -> j // 2).
+    Return each dimension's copy map of tensor ``name`` (None where the size stays).
 
     ``input_blocks`` ``[(old, new), ...]`` names the spaces concatenated along dimension 1
     when they do not all double (the path head's ``[h; P]``).
     """
-    if tensor.dim() != len(shape):
-        raise WidenError(f'{name}: rank {tensor.dim()} in the source, {len(shape)} in the target')
-    out = tensor
-    for dim, (old, new) in enumerate(zip(tensor.shape, shape)):
+    if len(old_shape) != len(new_shape):
+        raise WidenError(f'{name}: rank {len(old_shape)} in the source, {len(new_shape)} in the '
+                         'target')
+    maps = []
+    for dim, (old, new) in enumerate(zip(old_shape, new_shape)):
         if dim == 1 and input_blocks is not None:
             if sum(block[0] for block in input_blocks) != old or sum(
                     block[1] for block in input_blocks) != new:
                 raise WidenError(f'{name}: its input blocks {input_blocks} do not add up to '
                                  f'{old} -> {new}')
-            index = _block_index(input_blocks, name, dim)
+            maps.append(_block_index(input_blocks, name, dim))
         else:
-            index = _index(old, new, name, dim)
+            maps.append(_index(old, new, name, dim))
+    return maps
+
+
+def _copied(tensor, maps):
+    """Return ``tensor`` with every dimension's channels copied by its map (j -> j // 2)."""
+    for dim, index in enumerate(maps):
         if index is not None:
-            out = out.index_select(dim, index)
-    return out
+            tensor = tensor.index_select(dim, index)
+    return tensor
 
 
 def _split_inputs(weight, index, generator):
@@ -141,12 +148,11 @@ def widen_state(source, target, seed=0):
     widened, input_index = {}, {}
     with torch.no_grad():
         for name in sorted(old_state):
-            blocks = _input_blocks(name, source, target)
-            widened[name] = _copied(old_state[name], new_shapes[name], name, blocks)
-            if old_state[name].dim() == 2:
-                old, new = old_state[name].shape[1], new_shapes[name][1]
-                input_index[name] = (_block_index(blocks, name, 1) if blocks is not None
-                                     else _index(old, new, name, 1))
+            maps = _copy_maps(name, old_state[name].shape, new_shapes[name],
+                              _input_blocks(name, source, target))
+            widened[name] = _copied(old_state[name], maps)
+            if len(maps) == 2:
+                input_index[name] = maps[1]  # the copy map of a weight's inputs
         for module_name, module in target.named_modules():
             prefix = f'{module_name}.' if module_name else ''
             if isinstance(module, nn.Linear):
