@@ -1,6 +1,7 @@
 """Tests of the trainer: overfitting, exact resume, DDP equivalence, the CLI."""
 import json
 import os
+from pathlib import Path
 import socket
 
 from foldpath_ros.data.streaming import make_item
@@ -48,8 +49,8 @@ def trainer(out_dir, items, heldout=(), **overrides):
     """Return a Trainer of the tiny model on a map dataset of ``items``."""
     settings = {'batch_size': 2, 'epochs': 3, 'lr': 3e-3, 'workers': 0, 'log_every': 1,
                 'checkpoint_minutes': 0.0, 't_min': 8, 't_max': 24, 'heldout_size': 2}
-    extra = {key: overrides.pop(key) for key in ('resume', 'stop_at_step', 'init_from')
-             if key in overrides}
+    extra = {key: overrides.pop(key) for key in ('resume', 'stop_at_step', 'init_from',
+                                                 'init_optimizer') if key in overrides}
     settings.update(overrides)
     config = TrainConfig(**settings)
     return Trainer(model_config_from_dict(TINY), config, out_dir, MapData(items, config, 0, 1),
@@ -459,6 +460,82 @@ def test_a_signal_to_the_whole_run_stops_it_cleanly_with_data_workers(tmp_path):
                              capture_output=True, text=True, timeout=120)
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert load_checkpoint(out / 'last').metadata['step'] == step + 1
+
+
+def test_init_optimizer_carries_the_source_runs_adam_moments(tmp_path, capsys):
+    """
+    --init-optimizer: Adam starts from the source run's moments, with this run's own rate.
+
+    Its first update is Adam's from those moments (checked against the formula), where a
+    fresh Adam moves nearly every weight by the full learning rate; mismatches are refused.
+    """
+    items = procedural_items(4)
+    source = tmp_path / 'source'
+    trainer(source, items, epochs=2).run()  # 4 steps, then its state and last.* are there
+    saved = torch.load(source / 'train_state.pt', weights_only=True)['optimizer']
+    lr = 1e-4
+    warm = trainer(tmp_path / 'warm', items, lr=lr, init_from=source / 'last.safetensors',
+                   init_optimizer=source)
+    fresh = trainer(tmp_path / 'fresh', items, lr=lr, init_from=source / 'last.safetensors')
+    assert warm.init_from['optimizer_from'] == {'path': str(source), 'step': 4}
+    assert warm.optimizer.param_groups[0]['lr'] == pytest.approx(lr)
+    parameters = warm.optimizer.param_groups[0]['params']
+    for index, parameter in zip(saved['param_groups'][0]['params'], parameters):
+        carried = warm.optimizer.state[parameter]
+        for key in ('exp_avg', 'exp_avg_sq', 'step'):
+            torch.testing.assert_close(carried[key], saved['state'][index][key], rtol=0, atol=0)
+    before = [p.detach().clone() for p in parameters]
+    beta1, beta2 = warm.optimizer.param_groups[0]['betas']
+    eps = warm.optimizer.param_groups[0]['eps']
+    moments = [(saved['state'][i]['exp_avg'], saved['state'][i]['exp_avg_sq'])
+               for i in saved['param_groups'][0]['params']]
+    warm.train_step(items[:2])
+    n = float(saved['state'][saved['param_groups'][0]['params'][0]]['step']) + 1.0
+    ratios = []
+    for parameter, old, (m, v) in zip(parameters, before, moments):
+        if parameter.grad is None:
+            continue
+        g = parameter.grad
+        m1, v1 = beta1 * m + (1 - beta1) * g, beta2 * v + (1 - beta2) * g * g
+        expected = old - lr * (m1 / (1 - beta1 ** n)) / ((v1 / (1 - beta2 ** n)).sqrt() + eps)
+        torch.testing.assert_close(parameter.detach(), expected, rtol=1e-5, atol=1e-9)
+        ratios.append(((parameter.detach() - old).abs() / lr).flatten())
+    fresh_before = [p.detach().clone() for p in fresh.optimizer.param_groups[0]['params']]
+    fresh.train_step(items[:2])
+    fresh_ratios = torch.cat([((p.detach() - old).abs() / lr).flatten() for p, old in zip(
+        fresh.optimizer.param_groups[0]['params'], fresh_before) if p.grad is not None])
+    warm_median, fresh_median = float(torch.cat(ratios).median()), float(fresh_ratios.median())
+    assert fresh_median > 0.9 and warm_median < 0.8 * fresh_median, (warm_median, fresh_median)
+    # Refusals: no --init; a run whose trainable parameters differ; not a run folder.
+    with pytest.raises(ValueError, match='give init_from'):
+        trainer(tmp_path / 'a', items, init_optimizer=source)
+    with pytest.raises(ValueError, match='parameter tensors, this run trains'):
+        trainer(tmp_path / 'b', items, init_from=source / 'last.safetensors',
+                init_optimizer=source, trainable='confidence_head')
+    from foldpath_ros.model.checkpoint import save_checkpoint
+    from foldpath_ros.model.foldpath import build_model
+
+    narrow = model_config_from_dict(dict(TINY, width=16))  # same tensors, other shapes
+    other = save_checkpoint(tmp_path / 'narrow', build_model(narrow), normalization_scale=1.0,
+                            categories=['cuboids'])
+    with pytest.raises(ValueError, match=r'parameter \d+ has shape \[.*\] there'):
+        Trainer(narrow, warm.config, tmp_path / 'n', MapData(items, warm.config, 0, 1), [], 1.0,
+                ['cuboids'], progress=False, init_from=other, init_optimizer=source)
+    with pytest.raises(FileNotFoundError, match='not a run folder'):
+        trainer(tmp_path / 'c', items, init_from=source / 'last.safetensors',
+                init_optimizer=tmp_path)
+    (tmp_path / 'bad').mkdir()
+    (tmp_path / 'bad' / 'train_state.pt').write_bytes(b'not a state')
+    with pytest.raises(ValueError, match='not a readable training state'):
+        trainer(tmp_path / 'd', items, init_from=source / 'last.safetensors',
+                init_optimizer=tmp_path / 'bad')
+    # The CLI refuses --init-optimizer without --init before it builds any data.
+    from foldpath_ros.cli import main
+
+    preset = Path(__file__).resolve().parents[1] / 'configs' / 'small.yaml'
+    assert main(['train', '--config', str(preset), '--data', 'stream', '--out',
+                 str(tmp_path / 'e'), '--init-optimizer', str(source)]) == 1
+    assert 'give --init CHECKPOINT' in capsys.readouterr().err
 
 
 def test_init_with_another_query_count_keeps_the_trained_queries(tmp_path):

@@ -37,6 +37,10 @@ def register(subparsers):
                         help='start a new run from the weights of CKPT (X.safetensors, same '
                         'architecture and normalisation scale), with a fresh optimizer and '
                         'learning-rate schedule')
+    parser.add_argument('--init-optimizer', type=Path, default=None, metavar='RUN_DIR',
+                        help="with --init: start Adam from the moment estimates of RUN_DIR's "
+                        'training state (the run CKPT came from, same trainable parameters) '
+                        'instead of zero; the learning-rate schedule is still new')
     parser.add_argument('--max-minutes', type=float, default=None,
                         help='stop with a checkpoint after this many minutes (resume later)')
     parser.add_argument('--stop-at-step', type=int, default=None,
@@ -203,6 +207,9 @@ def run_train(args):
     if args.init is not None and args.resume:
         raise ValueError('--init starts a new run from a checkpoint; --resume continues one '
                          '(its weights are in its state): use one of them')
+    if args.init_optimizer is not None and args.init is None:
+        raise ValueError("--init-optimizer carries a run's Adam moments into a warm start: "
+                         'give --init CHECKPOINT too')
     model_config, config, data, scale = _configs(args)
     dist_info = init_distributed(args.device)
     try:
@@ -219,7 +226,7 @@ def run_train(args):
                           categories, dist_info=dist_info, resume=args.resume,
                           max_minutes=args.max_minutes, progress=not args.no_progress,
                           data_spec=str(data), stop_at_step=args.stop_at_step,
-                          init_from=args.init)
+                          init_from=args.init, init_optimizer=args.init_optimizer)
         summary = trainer.run()
         if dist_info.initialised_here:
             import torch.distributed as dist

@@ -50,12 +50,7 @@ def read_resumable(out_dir, config):
     for path in (state_path, out_dir / 'last.safetensors', out_dir / 'last.json'):
         if not path.exists():
             raise FileNotFoundError(f'--resume: {path} not found (no checkpoint to resume)')
-    try:
-        state = torch.load(state_path, map_location='cpu', weights_only=True)
-    except Exception as error:  # noqa: B902 - torch raises many types for a bad file
-        raise ValueError(f'{state_path}: not a readable training state: {error}') from None
-    if not isinstance(state, dict) or state.get('format') != STATE_FORMAT:
-        raise ValueError(f'{state_path}: not a {STATE_FORMAT} file')
+    state = read_state(state_path)
     run_config = json.loads((out_dir / 'run_config.json').read_text())
     stored = run_config.get('train', {})
     # A field the stored config lacks was added after the run started: the run had its
@@ -67,6 +62,21 @@ def read_resumable(out_dir, config):
         raise ValueError(f'--resume: training config differs from {out_dir}/run_config.json '
                          f'in {changed}; resume with the same settings')
     return state, run_config
+
+
+def read_state(path):
+    """
+    Return the training state dict in ``path`` (a ``train_state.pt``).
+
+    ValueError for an unreadable file or one that is not a :data:`STATE_FORMAT` state.
+    """
+    try:
+        state = torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as error:  # noqa: B902 - torch raises many types for a bad file
+        raise ValueError(f'{path}: not a readable training state: {error}') from None
+    if not isinstance(state, dict) or state.get('format') != STATE_FORMAT:
+        raise ValueError(f'{path}: not a {STATE_FORMAT} file')
+    return state
 
 
 def write_state(out_dir, state):

@@ -132,14 +132,16 @@ class Trainer:
     def __init__(self, model_config, config, out_dir, train_data, heldout_items,
                  normalization_scale, categories, dist_info=None, resume=False,
                  max_minutes=None, progress=True, data_spec=None, stop_at_step=None,
-                 init_from=None):
+                 init_from=None, init_optimizer=None):
         """
         Build model, optimizer, schedule; restore the state when resuming.
 
         ``init_from`` (a checkpoint of the same architecture and normalisation scale) starts a
         new run from its weights, with a fresh optimizer and schedule (a warm start; a resumed
         run ignores it: its weights are in its own state). Its ``num_queries`` may differ:
-        the learned queries are resized (:func:`resized_queries`).
+        the learned queries are resized (:func:`resized_queries`). ``init_optimizer`` (a run
+        folder, with ``init_from``) also starts Adam from that run's moment estimates
+        (:meth:`_warm_optimizer`); the schedule is still this run's, from its step 0.
         """
         from foldpath_ros.model.foldpath import FoldPath
 
@@ -181,6 +183,11 @@ class Trainer:
         self.optimizer = torch.optim.Adam(trainable, lr=config.lr,
                                           weight_decay=config.weight_decay, fused=True)
         self.scheduler = learning_rate_schedule(self.optimizer, config, self.total_steps)
+        if init_optimizer is not None and not resume:
+            if init_from is None:
+                raise ValueError('init_optimizer (--init-optimizer) seeds the moments of a warm '
+                                 'start: give init_from (--init CHECKPOINT) too')
+            self._warm_optimizer(init_optimizer)
         self.step = 0
         self.best_heldout = math.inf
         self.evals_since_best = 0
@@ -248,6 +255,47 @@ class Trainer:
                 print(f'train: --init {path} has {loaded.config.num_queries} queries, this run '
                       f'{self.model_config.num_queries}: the trained ones are kept, the others '
                       'start as noisy copies', flush=True)
+
+    def _warm_optimizer(self, run_dir):
+        """
+        Start Adam from the moment estimates in run folder ``run_dir``'s training state.
+
+        A warm start with a fresh Adam moves every weight by about the learning rate in its
+        first steps, whatever its gradient's usual size (the moments start at zero and the
+        bias correction scales the first gradients up to full size): a restart from a trained
+        model loses held-out quality before it gains (issue 12, thirteenth session). With the
+        previous run's first and second moments (and its step count, so no bias correction
+        inflates them) each weight moves by its own usual step from the first update. Only
+        the moments are taken: the learning rate, weight decay and schedule are this run's.
+        The source must have trained exactly this run's trainable parameters (same count,
+        order and shapes); ValueError names the first mismatch. A parameter the source never
+        updated starts fresh.
+        """
+        path = Path(run_dir) / run_folder.STATE_NAME
+        if not path.is_file():
+            raise FileNotFoundError(f'--init-optimizer {run_dir}: {path} not found (not a run '
+                                    'folder)')
+        state = run_folder.read_state(path)
+        saved = state['optimizer']
+        ours = self.optimizer.param_groups[0]['params']  # the trainer's one group
+        theirs = [index for group in saved.get('param_groups', []) for index in group['params']]
+        if len(saved.get('param_groups', [])) != 1 or len(theirs) != len(ours):
+            raise ValueError(f'--init-optimizer {run_dir}: its optimizer trained {len(theirs)} '
+                             f'parameter tensors, this run trains {len(ours)} (another '
+                             'architecture or train.trainable)')
+        for number, (index, parameter) in enumerate(zip(theirs, ours)):
+            moments = saved['state'].get(index)  # None: it never had a gradient there
+            if moments is not None and tuple(moments['exp_avg'].shape) != tuple(parameter.shape):
+                raise ValueError(f'--init-optimizer {run_dir}: parameter {number} has shape '
+                                 f'{list(moments["exp_avg"].shape)} there, '
+                                 f'{list(parameter.shape)} here')
+        current = self.optimizer.state_dict()
+        self.optimizer.load_state_dict({
+            'state': {mine: saved['state'][index]
+                      for mine, index in zip(current['param_groups'][0]['params'], theirs)
+                      if index in saved['state']},
+            'param_groups': current['param_groups']})
+        self.init_from['optimizer_from'] = {'path': str(run_dir), 'step': int(state['step'])}
 
     # ------------------------------------------------------------------ run folder
 
