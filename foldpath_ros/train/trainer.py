@@ -277,24 +277,25 @@ class Trainer:
                                     'folder)')
         state = run_folder.read_state(path)
         saved = state['optimizer']
+        groups = saved.get('param_groups', [])
         ours = self.optimizer.param_groups[0]['params']  # the trainer's one group
-        theirs = [index for group in saved.get('param_groups', []) for index in group['params']]
-        if len(saved.get('param_groups', [])) != 1 or len(theirs) != len(ours):
+        theirs = [index for group in groups for index in group['params']]
+        if len(groups) != 1 or len(theirs) != len(ours):
             raise ValueError(f'--init-optimizer {run_dir}: its optimizer trained {len(theirs)} '
                              f'parameter tensors, this run trains {len(ours)} (another '
                              'architecture or train.trainable)')
-        for number, (index, parameter) in enumerate(zip(theirs, ours)):
+        carried = {}  # our state-dict index (0, 1, ... in group order) -> its moments
+        for number, index in enumerate(theirs):
             moments = saved['state'].get(index)  # None: it never had a gradient there
-            if moments is not None and tuple(moments['exp_avg'].shape) != tuple(parameter.shape):
+            if moments is None:
+                continue
+            if tuple(moments['exp_avg'].shape) != tuple(ours[number].shape):
                 raise ValueError(f'--init-optimizer {run_dir}: parameter {number} has shape '
                                  f'{list(moments["exp_avg"].shape)} there, '
-                                 f'{list(parameter.shape)} here')
-        current = self.optimizer.state_dict()
-        self.optimizer.load_state_dict({
-            'state': {mine: saved['state'][index]
-                      for mine, index in zip(current['param_groups'][0]['params'], theirs)
-                      if index in saved['state']},
-            'param_groups': current['param_groups']})
+                                 f'{list(ours[number].shape)} here')
+            carried[number] = moments
+        groups = self.optimizer.state_dict()['param_groups']  # this run's rate and schedule
+        self.optimizer.load_state_dict({'state': carried, 'param_groups': groups})
         self.init_from['optimizer_from'] = {'path': str(run_dir), 'step': int(state['step'])}
 
     # ------------------------------------------------------------------ run folder
