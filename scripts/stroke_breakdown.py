@@ -1,0 +1,130 @@
+#!/usr/bin/env python3
+"""
+Where a category's AP is lost: each expert stroke's best F, by spray direction and length.
+
+    python scripts/stroke_breakdown.py --pred reports/set/predictions --data data/procedural \
+        --category shelves --max-samples 50
+
+It scores the predictions as ``foldpath score`` ranks them for AP
+(:func:`foldpath_ros.metrics.scoring.fscore_matrices`: the same surface snap, normalisation
+and tolerances) and prints:
+
+- AP<sub>DTW</sub> and AP<sup>50</sup> ranked by the predictions' confidences, as the card
+  reports them, and ranked instead by each prediction's own best F against the part's expert
+  strokes: when the two agree, the confidence head ranks as well as the paths allow and only
+  better paths raise AP (a duplicate gets its original's best F too, so this ranking is not
+  an upper bound, only the ranking's share of the loss);
+- for every expert stroke its best F over the part's predictions (whatever their confidence),
+  summarised over all strokes and grouped by the stroke's spray direction (the axis and sign
+  of its mean gun direction, in the data's frame: for the procedural shelves -y is the outer
+  back, +y the compartments' back walls, +-x the side walls, +-z tops, ceilings and floors)
+  and by its length: the mean, and the shares below 0.5 (missed at AP<sup>50</sup>) and at or
+  above 0.9.
+
+No retiming or coverage, so it takes a minute or two on 50 parts.
+"""
+import argparse
+import sys
+
+import numpy as np
+
+LENGTH_BINS_M = (0.0, 0.5, 1.0, 2.0, 5.0, np.inf)
+
+
+def direction_group(poses):
+    """Return ``'+x'`` ... ``'-z'``: the dominant axis and sign of a path's mean direction."""
+    mean = np.asarray(poses, dtype=np.float64)[:, 3:6].mean(axis=0)
+    axis = int(np.argmax(np.abs(mean)))
+    return ('+' if mean[axis] >= 0 else '-') + 'xyz'[axis]
+
+
+def path_length(poses):
+    """Return a path's length in metres (its positions' polyline)."""
+    points = np.asarray(poses, dtype=np.float64)[:, :3]
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+def summary(best):
+    """Return ``{'strokes', 'best_f', 'below_0.5', 'at_least_0.9'}`` of best-F values."""
+    best = np.asarray(best, dtype=np.float64)
+    return {'strokes': int(best.size), 'best_f': float(best.mean()),
+            'below_0.5': float(np.mean(best < 0.5)), 'at_least_0.9': float(np.mean(best >= 0.9))}
+
+
+def breakdown(pred_root, data_root, category, split='test', max_samples=50, workers=1):
+    """
+    Return the breakdown the module docstring describes, as a dict.
+
+    Keys: ``'by_confidence'`` and ``'by_best_f'`` (:func:`ap_dtw.ap_summary` of each ranking),
+    ``'all'``, ``'by_direction'`` and ``'by_length'`` (:func:`summary` of the strokes' best F;
+    length groups named ``'0.5-1 m'``), ``'samples'``.
+    """
+    from foldpath_ros.data import paintnet
+    from foldpath_ros.metrics import ap_dtw, scoring
+
+    options = scoring.ScoreOptions(max_samples=max_samples, workers=workers)
+    fscores, confidences = scoring.fscore_matrices(pred_root, data_root, category, split=split,
+                                                   options=options)
+    names = paintnet.read_split(data_root, category, split)[:max_samples]
+    own_best = [f.max(axis=1) if f.size else np.zeros(len(c))
+                for f, c in zip(fscores, confidences)]
+    best, groups, lengths = [], [], []
+    for matrix, name in zip(fscores, names):
+        paths = paintnet.read_sample(f'{data_root}/{category}/{name}').paths
+        for g, poses in enumerate(paths):
+            best.append(float(matrix[:, g].max()) if matrix.shape[0] else 0.0)
+            groups.append(direction_group(poses))
+            lengths.append(path_length(poses))
+    best, groups, lengths = np.asarray(best), np.asarray(groups), np.asarray(lengths)
+    by_length = {}
+    for low, high in zip(LENGTH_BINS_M[:-1], LENGTH_BINS_M[1:]):
+        inside = (lengths >= low) & (lengths < high)
+        if inside.any():
+            label = f'{low:g}-{high:g} m' if np.isfinite(high) else f'{low:g} m or more'
+            by_length[label] = summary(best[inside])
+    return {'samples': len(names),
+            'by_confidence': ap_dtw.ap_summary(fscores, confidences),
+            'by_best_f': ap_dtw.ap_summary(fscores, own_best),
+            'all': summary(best),
+            'by_direction': {group: summary(best[groups == group])
+                             for group in sorted(set(groups.tolist()))},
+            'by_length': by_length}
+
+
+def _row(label, values):
+    return (f'| {label} | {values["strokes"]} | {values["best_f"]:.3f} | '
+            f'{100 * values["below_0.5"]:.1f} | {100 * values["at_least_0.9"]:.1f} |')
+
+
+def main(argv=None):
+    """Print the breakdown as Markdown; return the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--pred', required=True, help='predictions folder (foldpath eval/score)')
+    parser.add_argument('--data', required=True, help='PaintNet-format data set')
+    parser.add_argument('--category', required=True)
+    parser.add_argument('--split', default='test')
+    parser.add_argument('--max-samples', type=int, default=50)
+    parser.add_argument('--workers', type=int, default=1)
+    args = parser.parse_args(argv)
+    try:
+        result = breakdown(args.pred, args.data, args.category, args.split, args.max_samples,
+                           args.workers)
+    except (OSError, ValueError) as error:
+        print(f'stroke_breakdown: {error}', file=sys.stderr)
+        return 2
+    conf, own = result['by_confidence'], result['by_best_f']
+    print(f'{args.category}, {result["samples"]} {args.split} parts: AP_DTW '
+          f'{conf["AP_DTW"]:.1f} (AP50 {conf["AP_DTW_50"]:.1f}) ranked by confidence, '
+          f"{own['AP_DTW']:.1f} ({own['AP_DTW_50']:.1f}) ranked by each prediction's best F")
+    print('\n| strokes | number | mean best F | % below 0.5 | % at least 0.9 |\n'
+          '|---|---|---|---|---|')
+    print(_row('all', result['all']))
+    for group, values in result['by_direction'].items():
+        print(_row(f'spray {group}', values))
+    for label, values in result['by_length'].items():
+        print(_row(label, values))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

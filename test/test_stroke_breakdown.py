@@ -1,0 +1,81 @@
+"""``scripts/stroke_breakdown.py`` on real procedural parts and predictions written to disk."""
+import importlib.util
+from pathlib import Path
+
+from foldpath_ros.data import generate
+from foldpath_ros.data import paintnet
+from foldpath_ros.metrics import predictions as layout
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / 'scripts' / 'stroke_breakdown.py'
+
+
+@pytest.fixture(scope='module')
+def script():
+    """Return the script, imported as a module."""
+    spec = importlib.util.spec_from_file_location('stroke_breakdown', SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope='module')
+def dataset(tmp_path_factory):
+    """Return a procedural PaintNet-format data set: 2 train + 2 test cuboids."""
+    root = tmp_path_factory.mktemp('data')
+    generate.generate_dataset(root, ['cuboids'], 4, seed=5, test_fraction=0.5, progress=False)
+    return root
+
+
+def test_a_dropped_face_is_found_in_its_direction_group(script, dataset, tmp_path):
+    """
+    The expert's own paths as predictions, the top face's stroke left out of every part.
+
+    The top stroke (spray -z) gets best F 0 and every other stroke 1; with all the
+    confidences equal, ranking by confidence and by best F agree.
+    """
+    dropped = kept = 0
+    for name in paintnet.read_split(dataset, 'cuboids', 'test'):
+        paths = paintnet.read_sample(dataset / 'cuboids' / name).paths
+        chosen = [p for p in paths if script.direction_group(p) != '-z']
+        dropped += len(paths) - len(chosen)
+        kept += len(chosen)
+        layout.write_prediction(tmp_path / 'pred', 'cuboids', name, chosen,
+                                np.full(len(chosen), 0.9))
+    assert dropped >= 2 and kept >= 4  # a top face per part, the walls kept
+    result = script.breakdown(tmp_path / 'pred', dataset, 'cuboids', max_samples=10)
+    assert result['samples'] == 2
+    assert result['all']['strokes'] == dropped + kept
+    assert result['by_direction']['-z'] == {'strokes': dropped, 'best_f': 0.0,
+                                            'below_0.5': 1.0, 'at_least_0.9': 0.0}
+    walls = [values for group, values in result['by_direction'].items() if group != '-z']
+    assert sum(values['strokes'] for values in walls) == kept
+    assert all(values['best_f'] > 0.95 and values['at_least_0.9'] == 1.0 for values in walls)
+    assert sum(values['strokes'] for values in result['by_length'].values()) == dropped + kept
+    recall = kept / (kept + dropped)  # every kept prediction a true positive at every tau
+    assert result['by_confidence']['AP_DTW'] == pytest.approx(100 * recall, abs=1.0)
+    assert result['by_best_f']['AP_DTW'] == pytest.approx(result['by_confidence']['AP_DTW'])
+
+
+def test_ranking_by_best_f_recovers_what_bad_confidences_lose(script, dataset, tmp_path):
+    """A wrong path ranked first costs AP by confidence, and none ranked by best F."""
+    for name in paintnet.read_split(dataset, 'cuboids', 'test'):
+        paths = [np.asarray(p) for p in paintnet.read_sample(dataset / 'cuboids' / name).paths]
+        wrong = paths[0].copy()
+        wrong[:, :3] += np.array([0.0, 0.0, 5.0])  # 5 m above the part: no stroke's
+        layout.write_prediction(tmp_path / 'pred', 'cuboids', name, [wrong] + paths,
+                                np.array([0.99] + [0.5] * len(paths)))
+    result = script.breakdown(tmp_path / 'pred', dataset, 'cuboids', max_samples=10)
+    assert result['all']['best_f'] > 0.95
+    assert result['by_best_f']['AP_DTW'] == pytest.approx(100.0)
+    assert result['by_confidence']['AP_DTW'] < 95.0
+
+
+def test_missing_predictions_are_a_clear_error(script, dataset, tmp_path, capsys):
+    """An empty predictions folder: exit status 2 and a message, no traceback."""
+    (tmp_path / 'empty').mkdir()
+    status = script.main(['--pred', str(tmp_path / 'empty'), '--data', str(dataset),
+                          '--category', 'cuboids'])
+    assert status == 2
+    assert 'stroke_breakdown:' in capsys.readouterr().err
