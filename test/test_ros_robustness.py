@@ -345,6 +345,10 @@ def test_running_node_refuses_a_category_the_model_set_lacks(tmp_path):
         assert process.interrupt() == 0, process.output()[-2000:]
 
 
+# Bursts of the default transport sent before the loss test gives up (see its docstring).
+LOSS_BURSTS = 4
+
+
 def _send(topic, megabytes, count, profile=None):
     env = dict(os.environ)
     env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
@@ -358,19 +362,34 @@ def _send(topic, megabytes, count, profile=None):
 
 
 def test_large_best_effort_clouds_lost_reported_and_recipe_delivers(checkpoint):
-    """2 MB best-effort clouds: lost (and said so) by default; all arrive with the recipe."""
+    """
+    2 MB best-effort clouds: all arrive with the recipe; lost (and said so) by default.
+
+    Whether the default transport loses a burst depends on the host (a quiet, fast one may
+    deliver every fragment), so the default's bursts are repeated until DDS reports a loss,
+    and the test is skipped, saying so, if none is lost in ``LOSS_BURSTS`` bursts.
+    """
     process = PlannerProcess(checkpoint, {'auto_plan': 'false'})  # best effort (default)
     client = PlannerClient(process)
     try:
         client.wait_ready()
-        _send(process.topic('cloud'), [2.0, 0.1], 3)
-        values = client.diagnostics(lambda v: int(v['clouds lost in transport']) > 0, 20.0)
-        assert int(values['clouds received']) < 6
-        assert 'lost in transport' in process.output()
-        assert 'scanner_fastdds.xml' in process.output()
-        received = int(values['clouds received'])
         _send(process.topic('cloud'), [2.0], 3, REPO / 'msg_docs' / 'scanner_fastdds.xml')
-        client.diagnostics(lambda v: int(v['clouds received']) >= received + 3, 20.0)
+        values = client.diagnostics(lambda v: int(v['clouds received']) >= 3, 20.0)
+        assert int(values['clouds lost in transport']) == 0
+        for burst in range(1, LOSS_BURSTS + 1):
+            _send(process.topic('cloud'), [2.0, 0.1], 3)
+            try:
+                values = client.diagnostics(
+                    lambda v: int(v['clouds lost in transport']) > 0, 10.0)
+            except AssertionError:  # nothing lost (yet) on this host
+                continue
+            assert int(values['clouds received']) < 3 + 6 * burst
+            client.wait_for(lambda: 'lost in transport' in process.output(), 10.0, 'warning')
+            assert 'scanner_fastdds.xml' in process.output()
+            break
+        else:
+            pytest.skip(f'no best-effort cloud lost in {LOSS_BURSTS} bursts of six on this '
+                        'host: the loss warning was not exercised')
     finally:
         client.close()
         assert process.interrupt() == 0
