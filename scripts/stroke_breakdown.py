@@ -21,9 +21,10 @@ and tolerances) and prints:
   and by its length: the mean, and the shares below 0.5 (missed at AP<sup>50</sup>) and at or
   above 0.9.
 
-No retiming or coverage, so it takes a minute or two on 50 parts.
+No retiming or coverage: under a minute on 50 parts with ``--workers 2``.
 """
 import argparse
+from pathlib import Path
 import sys
 
 import numpy as np
@@ -36,12 +37,6 @@ def direction_group(poses):
     mean = np.asarray(poses, dtype=np.float64)[:, 3:6].mean(axis=0)
     axis = int(np.argmax(np.abs(mean)))
     return ('+' if mean[axis] >= 0 else '-') + 'xyz'[axis]
-
-
-def path_length(poses):
-    """Return a path's length in metres (its positions' polyline)."""
-    points = np.asarray(poses, dtype=np.float64)[:, :3]
-    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
 
 
 def summary(best):
@@ -60,6 +55,7 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
     length groups named ``'0.5-1 m'``), ``'samples'``.
     """
     from foldpath_ros.data import paintnet
+    from foldpath_ros.data.sampling import arc_length
     from foldpath_ros.metrics import ap_dtw, scoring
 
     options = scoring.ScoreOptions(max_samples=max_samples, workers=workers)
@@ -70,11 +66,13 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
                 for f, c in zip(fscores, confidences)]
     best, groups, lengths = [], [], []
     for matrix, name in zip(fscores, names):
-        paths = paintnet.read_sample(f'{data_root}/{category}/{name}').paths
+        # the strokes only: fscore_matrices has read the meshes it needed for the snap
+        paths = paintnet.read_trajectory(Path(data_root) / category / name
+                                         / paintnet.TRAJECTORY_FILE)
         for g, poses in enumerate(paths):
             best.append(float(matrix[:, g].max()) if matrix.shape[0] else 0.0)
             groups.append(direction_group(poses))
-            lengths.append(path_length(poses))
+            lengths.append(float(arc_length(poses[:, :3])[-1]))
     best, groups, lengths = np.asarray(best), np.asarray(groups), np.asarray(lengths)
     by_length = {}
     for low, high in zip(LENGTH_BINS_M[:-1], LENGTH_BINS_M[1:]):
