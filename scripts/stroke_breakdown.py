@@ -62,18 +62,17 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
     fscores, confidences = scoring.fscore_matrices(pred_root, data_root, category, split=split,
                                                    options=options)
     names = paintnet.read_split(data_root, category, split)[:max_samples]
-    own_best = [f.max(axis=1) if f.size else np.zeros(len(c))
-                for f, c in zip(fscores, confidences)]
+    # each prediction's best F over its part's strokes, and each stroke's over the predictions
+    own_best = [f.max(axis=1) if f.size else np.zeros(f.shape[0]) for f in fscores]
     best, groups, lengths = [], [], []
     for matrix, name in zip(fscores, names):
         # the strokes only: fscore_matrices has read the meshes it needed for the snap
         paths = paintnet.read_trajectory(Path(data_root) / category / name
                                          / paintnet.TRAJECTORY_FILE)
-        for g, poses in enumerate(paths):
-            best.append(float(matrix[:, g].max()) if matrix.shape[0] else 0.0)
-            groups.append(direction_group(poses))
-            lengths.append(float(arc_length(poses[:, :3])[-1]))
-    best, groups, lengths = np.asarray(best), np.asarray(groups), np.asarray(lengths)
+        best.append(matrix.max(axis=0) if matrix.size else np.zeros(matrix.shape[1]))
+        groups.extend(direction_group(poses) for poses in paths)
+        lengths.extend(float(arc_length(poses[:, :3])[-1]) for poses in paths)
+    best, groups, lengths = np.concatenate(best), np.asarray(groups), np.asarray(lengths)
     by_length = {}
     for low, high in zip(LENGTH_BINS_M[:-1], LENGTH_BINS_M[1:]):
         inside = (lengths >= low) & (lengths < high)
