@@ -19,7 +19,12 @@ and tolerances) and prints:
   of its mean gun direction, in the data's frame: for the procedural shelves -y is the outer
   back, +y the compartments' back walls, +-x the side walls, +-z tops, ceilings and floors)
   and by its length: the mean, and the shares below 0.5 (missed at AP<sup>50</sup>) and at or
-  above 0.9.
+  above 0.9;
+- why a stroke has no path the node would publish at F >= 0.5: every stroke counted once as
+  ``published`` (one at or above the confidence threshold that the node keeps), else
+  ``below_threshold`` (a good one only under the threshold), ``duplicate`` (a good one the
+  node drops as a repeat of a more confident path, :func:`scoring.fscore_matrices`'
+  ``with_duplicates``) or ``not_predicted`` (none at F >= 0.5).
 
 No retiming or coverage: under a minute on 50 parts with ``--workers 2``.
 """
@@ -30,6 +35,22 @@ import sys
 import numpy as np
 
 LENGTH_BINS_M = (0.0, 0.5, 1.0, 2.0, 5.0, np.inf)
+UNPAINTED = ('published', 'below_threshold', 'duplicate', 'not_predicted')
+
+
+def unpainted_reason(column, published, duplicates):
+    """
+    Return one of :data:`UNPAINTED` for a stroke.
+
+    ``column`` (N,) the predictions' F on it, ``published`` (N,) bool the predictions the node
+    publishes, ``duplicates`` (N,) bool those it drops as repeats.
+    """
+    good = np.asarray(column) >= 0.5
+    if np.any(good & published):
+        return 'published'
+    if np.any(good & ~duplicates):
+        return 'below_threshold'
+    return 'duplicate' if np.any(good) else 'not_predicted'
 
 
 def direction_group(poses):
@@ -52,20 +73,25 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
 
     Keys: ``'by_confidence'`` and ``'by_best_f'`` (:func:`ap_dtw.ap_summary` of each ranking),
     ``'all'``, ``'by_direction'`` and ``'by_length'`` (:func:`summary` of the strokes' best F;
-    length groups named ``'0.5-1 m'``), ``'samples'``.
+    length groups named ``'0.5-1 m'``), ``'unpainted'`` (stroke counts by
+    :data:`UNPAINTED`), ``'samples'``.
     """
     from foldpath_ros.data import paintnet
     from foldpath_ros.data.sampling import arc_length
     from foldpath_ros.metrics import ap_dtw, scoring
 
     options = scoring.ScoreOptions(max_samples=max_samples, workers=workers)
-    fscores, confidences = scoring.fscore_matrices(pred_root, data_root, category, split=split,
-                                                   options=options)
+    fscores, confidences, duplicates = scoring.fscore_matrices(
+        pred_root, data_root, category, split=split, options=options, with_duplicates=True)
     names = paintnet.read_split(data_root, category, split)[:max_samples]
     # each prediction's best F over its part's strokes, and each stroke's over the predictions
     own_best = [f.max(axis=1) if f.size else np.zeros(f.shape[0]) for f in fscores]
     best, groups, lengths = [], [], []
-    for matrix, name in zip(fscores, names):
+    unpainted = dict.fromkeys(UNPAINTED, 0)
+    for matrix, conf, dup, name in zip(fscores, confidences, duplicates, names):
+        published = (conf >= options.confidence_threshold) & ~dup
+        for g in range(matrix.shape[1]):
+            unpainted[unpainted_reason(matrix[:, g], published, dup)] += 1
         # the strokes only: fscore_matrices has read the meshes it needed for the snap
         paths = paintnet.read_trajectory(Path(data_root) / category / name
                                          / paintnet.TRAJECTORY_FILE)
@@ -85,7 +111,8 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
             'all': summary(best),
             'by_direction': {group: summary(best[groups == group])
                              for group in sorted(set(groups.tolist()))},
-            'by_length': by_length}
+            'by_length': by_length,
+            'unpainted': unpainted}
 
 
 def _row(label, values):
@@ -120,6 +147,8 @@ def main(argv=None):
         print(_row(f'spray {group}', values))
     for label, values in result['by_length'].items():
         print(_row(label, values))
+    print('\nstrokes by their best path the node would publish (F >= 0.5): '
+          + ', '.join(f'{key} {count}' for key, count in result['unpainted'].items()))
     return 0
 
 

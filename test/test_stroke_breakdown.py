@@ -56,6 +56,8 @@ def test_a_dropped_face_is_found_in_its_direction_group(script, dataset, tmp_pat
     recall = kept / (kept + dropped)  # every kept prediction a true positive at every tau
     assert result['by_confidence']['AP_DTW'] == pytest.approx(100 * recall, abs=1.0)
     assert result['by_best_f']['AP_DTW'] == pytest.approx(result['by_confidence']['AP_DTW'])
+    assert result['unpainted'] == {'published': kept, 'below_threshold': 0, 'duplicate': 0,
+                                   'not_predicted': dropped}
 
 
 def test_ranking_by_best_f_recovers_what_bad_confidences_lose(script, dataset, tmp_path):
@@ -70,6 +72,17 @@ def test_ranking_by_best_f_recovers_what_bad_confidences_lose(script, dataset, t
     assert result['all']['best_f'] > 0.95
     assert result['by_best_f']['AP_DTW'] == pytest.approx(100.0)
     assert result['by_confidence']['AP_DTW'] < 95.0
+    assert result['unpainted']['published'] == result['all']['strokes']  # 0.5 is published
+
+
+def test_a_good_path_under_a_poorer_copy_counts_as_dropped(script):
+    """The reasons a stroke has no published path, in the order the docstring gives."""
+    published = np.array([True, False, False])
+    duplicates = np.array([False, True, False])
+    assert script.unpainted_reason([0.3, 0.9, 0.0], published, duplicates) == 'duplicate'
+    assert script.unpainted_reason([0.9, 0.9, 0.0], published, duplicates) == 'published'
+    assert script.unpainted_reason([0.3, 0.0, 0.8], published, duplicates) == 'below_threshold'
+    assert script.unpainted_reason([0.3, 0.4, 0.1], published, duplicates) == 'not_predicted'
 
 
 def test_missing_predictions_are_a_clear_error(script, dataset, tmp_path, capsys):
