@@ -483,3 +483,29 @@ def test_consecutive_duplicates_are_merged():
     one = retime_path(path, RetimeLimits())
     two = retime_path(doubled, RetimeLimits())
     assert two.duration == pytest.approx(one.duration, rel=1e-9)
+
+
+def test_a_kink_the_grid_misses_slows_the_gun_there_only(monkeypatch):
+    # A real network path: the shipped shelves model's 19 m outer-back raster of one test part
+    # (384 poses, low-pass filtered and surface-snapped as the coverage scoring retimes it;
+    # test/fixtures/README.md). One bend near s = 14.6 m is sharper than the arc-length grid
+    # resolves, so the first plan breaks the acceleration and jerk limits there (8.5 m/s^2,
+    # 629 m/s^3). Scaling the limits down for the whole path made it a 25-minute crawl, over
+    # MAX_SAMPLES: the raster was dropped and its panel went unpainted. The retry with local
+    # speed caps slows the gun around the bends instead.
+    from pathlib import Path
+
+    from foldpath_ros.execution import retime
+
+    path = np.load(Path(__file__).parent / 'fixtures' / 'shelves_outer_back_raster.npy')
+    limits = RetimeLimits(position_smoothing=0.0025, max_deviation=0.02)
+    trajectory = retime_path(path, limits)
+    assert_within_limits(trajectory, limits)
+    length = trajectory.path_length
+    assert length > 18.0
+    # about the time of the raster at spray speed, not hours; most of it sprayed
+    assert trajectory.duration < 2.5 * length / limits.spray_speed
+    assert trajectory.replans > 0
+    monkeypatch.setattr(retime, 'MAX_LOCAL_ROUNDS', 0)
+    with pytest.raises(RetimeError, match='would last'):
+        retime_path(path, limits)

@@ -105,6 +105,8 @@ class Geometry:
     deviation: float         # max distance (m) of input vertices to the dense curve
     vertex_distances: np.ndarray  # (M,) distance (m) of each input vertex to the curve
     allowance: float         # accepted deviation (m): max_deviation + the noise's share
+    # (G,) m/s, lowered by the retimer where a sampled plan broke a limit (None: no such cap)
+    local_cap: np.ndarray = None
 
     @property
     def length(self):

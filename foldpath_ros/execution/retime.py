@@ -64,7 +64,12 @@ A network path is a list of poses ``(T, 6)``: deposition points (m) and unit spr
    acceleration) and by its deviation from the input polyline. If a limit is exceeded (to a
    relative ``1e-4``) the offending planning limit is scaled down and the path replanned, at
    most ``MAX_REPLANS`` times; a trajectory that cannot be made to comply raises
-   :class:`RetimeError` -- a violating trajectory is never returned.
+   :class:`RetimeError` -- a violating trajectory is never returned. A path refused because
+   the scaled-down limits would make it last longer than ``MAX_SAMPLES`` samples (one sharp
+   bend, such as a near-cusp where a coarsely sampled network raster turns, scaling the
+   whole path down to a crawl) is retried once with local speed caps instead: the speed is
+   capped only around the samples that broke a limit by more than ``LOCAL_RATIO``
+   (:func:`_local_caps`), before any limit is scaled.
 
 The gun sprays (``Trajectory.spraying``) where the speed is within ``SPRAY_SPEED_BAND``
 (+-2 %) of ``spray_speed`` and the sample lies on the input path, not on its ``overtravel``
@@ -94,6 +99,25 @@ MAX_WEIGHT = 10.0
 # Spline fits tried: the noise-derived smoothing, reweighted where the fit strays too far
 # from the input, and finally interpolation.
 FIT_ATTEMPTS = 4
+# Local re-planning, the second try for a path the first refuses as too slow (its limits,
+# scaled down for the whole path to fix a few samples, made it last hours): where the
+# sampled plan breaks a limit at a few places (a bend sharper than the arc-length grid
+# resolves, such as the near-cusps of a coarsely sampled network raster's U-turns), the speed
+# is capped around those samples only -- at LOCAL_MARGIN times the speed that would have
+# complied there (acceleration ~ v^2, jerk ~ v^3, angular velocity ~ v, angular acceleration
+# ~ v^2 on a fixed curve), LOCAL_REACH m either side -- at most MAX_LOCAL_ROUNDS times,
+# before the limits are scaled down for the whole path. A path the first try retimes is
+# retimed exactly as before. Violations spread over more than LOCAL_SHARE of the path's
+# length are not local: they scale the limits at once.
+LOCAL_FAILURES = ('would last',)
+# Only samples over a limit by more than LOCAL_RATIO are capped; a plan whose worst excess is
+# smaller is scaled as a whole, as before (a few per cent costs a few per cent of the time,
+# and a cap at a ramp's end, where the tangential jerk is spent, only moves the ramp).
+LOCAL_RATIO = 1.1
+LOCAL_MARGIN = 0.9
+LOCAL_REACH = 0.01
+MAX_LOCAL_ROUNDS = 4
+LOCAL_SHARE = 0.1
 
 
 # --------------------------------------------------------------------------------------------
@@ -153,6 +177,62 @@ def _finite_difference_maxima(positions, directions, angular_velocities, dt):
     return float(speed), float(accel), float(jerk), float(omega), float(alpha)
 
 
+def _local_caps(geometry, s, speed, samples, dt, limit_values):
+    """
+    Return ``geometry``'s speed caps lowered around samples far over a limit (speed aside).
+
+    ``s``, ``speed`` (K,) the plan's arc length and speed at the samples, ``samples`` the
+    sampled ``(positions, directions, accelerations, angular velocities)``, each (K, 3). A
+    sample over the acceleration, jerk, angular velocity or angular acceleration limit by a
+    ratio ``r`` above :data:`LOCAL_RATIO` (finite differences or analytic, as
+    :func:`_finite_difference_maxima` checks) would comply at ``r^-1/2``, ``r^-1/3``,
+    ``r^-1``, ``r^-1/2`` times its speed on the same curve. Returns the new ``(G,)`` cap
+    array, or None when the violations are not local (at rest, or spread over more than
+    :data:`LOCAL_SHARE` of the length).
+    """
+    positions, directions, accelerations, omegas = samples
+    count = len(s)
+
+    def at_samples(values, offsets):
+        """Spread (K - n,) values between samples onto the samples they involve: (K,)."""
+        out = np.zeros(count)
+        for offset in offsets:
+            out[offset:offset + len(values)] = np.maximum(out[offset:offset + len(values)],
+                                                          values)
+        return out
+
+    accel = np.maximum(at_samples(row_norms(np.diff(positions, 2, axis=0)) / dt ** 2, (1,)),
+                       row_norms(accelerations))
+    jerk = at_samples(row_norms(np.diff(positions, 3, axis=0)) / dt ** 3, (1, 2))
+    chord = row_norms(np.diff(directions, axis=0))  # (K-1,)
+    angle = 2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0))
+    omega = np.maximum(at_samples(angle / dt, (0, 1)), row_norms(omegas))
+    cross = np.cross(directions[:-1], directions[1:])
+    sine = row_norms(cross)
+    rates = cross * (np.where(sine > 1e-12, angle / np.maximum(sine, 1e-300), 1.0) / dt)[:, None]
+    alpha = np.maximum(at_samples(row_norms(np.diff(rates, axis=0)) / dt, (1,)),
+                       at_samples(row_norms(np.diff(omegas, axis=0)) / dt, (0, 1)))
+    factor = np.ones(count)
+    for values, limit, power in ((accel, limit_values[1], 0.5), (jerk, limit_values[2], 1 / 3),
+                                 (omega, limit_values[3], 1.0), (alpha, limit_values[4], 0.5)):
+        over = values > limit * LOCAL_RATIO
+        factor[over] = np.minimum(factor[over], (limit / values[over]) ** power)
+    bad = np.flatnonzero(factor < 1.0)
+    if bad.size == 0 or np.any(speed[bad] <= 1e-6):
+        return None
+    if np.sum(np.diff(s[bad]).clip(max=2 * LOCAL_REACH)) > LOCAL_SHARE * geometry.length:
+        return None
+    cap = (np.full(len(geometry.s), np.inf) if geometry.local_cap is None
+           else geometry.local_cap.copy())
+    target = LOCAL_MARGIN * factor[bad] * speed[bad]  # (B,) m/s
+    low = np.searchsorted(geometry.s, s[bad] - LOCAL_REACH, side='left')
+    high = np.searchsorted(geometry.s, s[bad] + LOCAL_REACH, side='right')
+    for start, stop, value in zip(low, high, target):
+        stop = max(stop, start + 1)
+        cap[start:stop] = np.minimum(cap[start:stop], value)
+    return cap
+
+
 class _Evaluator:
     """Exact poses of a planned trajectory at given times (picklable, unlike a closure)."""
 
@@ -194,6 +274,24 @@ def retime_path(path, limits=None):
         raise ValueError(f'limits must be a RetimeLimits, got {type(limits).__name__}')
     poses, length = validated_poses(path)
     poses, first_row, last_row = with_overtravel(poses, length, limits.overtravel)
+    try:
+        return _retime_poses(poses, first_row, last_row, limits, 0)
+    except RetimeError as error:
+        if MAX_LOCAL_ROUNDS <= 0 or not any(word in str(error) for word in LOCAL_FAILURES):
+            raise
+        try:
+            return _retime_poses(poses, first_row, last_row, limits, MAX_LOCAL_ROUNDS)
+        except RetimeError as local_error:
+            raise RetimeError(f'{error}; with local speed caps: '
+                              f'{str(local_error).split(": ", 1)[-1]}') from None
+
+
+def _retime_poses(poses, first_row, last_row, limits, local_limit):
+    """
+    Retime validated ``poses`` (with overtravel rows); raise :class:`RetimeError` on failure.
+
+    ``local_limit`` rounds of :func:`_local_caps` come before the limits are scaled down.
+    """
     limit_values = (limits.spray_speed, limits.max_acceleration, limits.max_jerk,
                     limits.max_angular_velocity, limits.max_angular_acceleration)
     dt = limits.control_period
@@ -224,7 +322,8 @@ def retime_path(path, limits=None):
             failures.append(f'fit {attempt}: the trajectory would last at least {fastest:.0f} s '
                             f'(more than {MAX_SAMPLES} samples)')
             break
-        for _ in range(MAX_REPLANS + 1):
+        local_rounds = 0
+        for _ in range(MAX_REPLANS + local_limit + 1):
             phases, duration = plan_s(geometry, planning, MAX_SAMPLES * dt)
             samples = int(math.ceil(duration / dt - 1e-9)) + 1
             if samples > MAX_SAMPLES:
@@ -248,6 +347,16 @@ def retime_path(path, limits=None):
             if not finite:
                 failures.append(f'fit {attempt}: non-finite samples')
                 break
+            if local_rounds < local_limit and max(ratios[1:]) > LOCAL_RATIO:
+                cap = _local_caps(geometry, s, ds, (positions, directions, accelerations, omegas),
+                                  dt, limit_values)
+                if cap is not None:
+                    geometry.local_cap = cap
+                    local_rounds += 1
+                    replans += 1
+                    if ratios[0] > 1.0 + VERIFY_TOLERANCE:
+                        planning[0] *= (1.0 - 1e-5) / ratios[0]
+                    continue
             if max(ratios) > 0.99 * previous_worst:
                 # Tightening does not help (e.g. a cusp at the lowest speed cap): reject.
                 worst = int(np.argmax(ratios))

@@ -59,6 +59,8 @@ def speed_caps(geometry, planning):
     cap = np.minimum(cap, _safe_ratio(ANGULAR_VELOCITY_FRACTION * omega, geometry.turn))
     cap = np.minimum(cap, np.sqrt(_safe_ratio(ANGULAR_ACCELERATION_FRACTION * alpha,
                                               geometry.turn_rate)))
+    if geometry.local_cap is not None:
+        cap = np.minimum(cap, geometry.local_cap)
     return np.maximum(cap, MIN_SPEED_FRACTION * speed)
 
 
