@@ -96,6 +96,16 @@ class Outcome:
     relaxed: str = ''
 
 
+def relax_smoothing(path_smoothing):
+    """
+    Return the smoothing (m) of a refused path's relaxed retry after a ``path_smoothing`` low-pass.
+
+    Twice the low-pass, at least 2 cm: the planner's ``relax_retime`` and the coverage scoring
+    retry a refused path with it (and :func:`relaxation`'s looser bound).
+    """
+    return 2.0 * max(path_smoothing, 0.01)
+
+
 def relaxation(limits, sigma):
     """
     Return ``(looser, note)``: the limits of the relaxed retry after smoothing by ``sigma`` (m).

@@ -19,7 +19,7 @@ import time
 from foldpath_ros.data.sampling import arc_length, resample_path
 from foldpath_ros.execution.limits import MAX_DIRECTION_STEP
 from foldpath_ros.execution.ordering import order_paths
-from foldpath_ros.execution.parallel import Outcome, relaxation, retime_many
+from foldpath_ros.execution.parallel import Outcome, relax_smoothing, relaxation, retime_many
 from foldpath_ros.execution.path_filter import smooth_path
 from foldpath_ros.execution.surface_snap import neighbour_pairs
 import numpy as np
@@ -241,7 +241,7 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
     origins = {}  # piece index -> the candidate it was split from
     split = []
     limits = settings.limits
-    relax = 2.0 * max(settings.path_smoothing, 0.01) if settings.relax_retime else 0.0
+    relax = relax_smoothing(settings.path_smoothing) if settings.relax_retime else 0.0
     looser, note = relaxation(limits, relax)
     budget = settings.retime_plan_budget
     over = f'not retimed within {budget:g} s (retime_plan_budget)'

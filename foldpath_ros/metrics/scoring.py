@@ -29,17 +29,22 @@ For each category of the data set, for the samples of a split (``test`` by defau
   ``RetimeLimits()`` (the planner's limits, sampled at 4 ms rather than its 10 ms) unless
   ``retime_limits`` says otherwise, the predictions smoothed by the retimer at least as the
   planner smooths them (``position_smoothing``, the passes' millimetre wobble; the expert's
-  exact rasters as they are) (:func:`foldpath_ros.execution.retime_all`: one retry with
-  a relaxed deviation bound; predicted paths that still cannot be retimed paint nothing and
-  are counted as ``retime_skipped``) and simulated on the part's mesh; coverage % and
-  thickness CV averaged over samples.
+  exact rasters as they are) (a refused prediction is retried once as the planner's
+  ``relax_retime`` retries it, smoothed by
+  :func:`foldpath_ros.execution.parallel.relax_smoothing` with a twice looser deviation
+  bound; the expert's paths once with a 2 cm bound,
+  :func:`foldpath_ros.execution.retime_all`; predicted paths that still cannot be retimed
+  paint nothing and are counted as ``retime_skipped``) and simulated on the part's mesh;
+  coverage % and thickness CV averaged over samples.
 """
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from foldpath_ros.checks import setting, validate
-from foldpath_ros.execution import retime_all, RetimeLimits, smooth_path, suppress_duplicates
+from foldpath_ros.execution import (retime_all, retime_many, RetimeLimits, smooth_path,
+                                    suppress_duplicates)
 from foldpath_ros.execution.limits import NETWORK_POSITION_SMOOTHING
+from foldpath_ros.execution.parallel import relax_smoothing
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
                                                 DEFAULT_DUPLICATE_OVERLAP)
@@ -323,7 +328,11 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         if do_coverage:
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
             reference_traj, _ = retime_all(sample.paths, options.retime_limits)
-            predicted_traj, skipped = retime_all(published, options.prediction_limits)
+            # a refused path retried as the planner retries it (relax_retime)
+            outcomes = retime_many(published, options.prediction_limits,
+                                   relax_sigma=relax_smoothing(options.path_smoothing))
+            predicted_traj = [o.trajectory for o in outcomes if o.trajectory is not None]
+            skipped = len(outcomes) - len(predicted_traj)
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
