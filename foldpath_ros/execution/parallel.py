@@ -161,18 +161,20 @@ def _retime_one(path, limits, budget=0.0, relax_sigma=0.0, fallback_deviation=0.
     return Outcome(None, '; '.join(reasons), path)
 
 
-def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02):
+def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02, relax_sigma=0.0):
     """
     Retime ``paths`` (each ``(K, 6)`` metres); return ``(trajectories, skipped)``.
 
     A path the retimer rejects with ``limits`` (default ``RetimeLimits()``) is retried once
     with ``max_deviation`` relaxed to ``fallback_deviation`` metres (a coarsely sampled
-    U-turn can make the smoothed path stray a few millimetres more than the default 5 mm); a
-    path that still fails (too short, degenerate) is skipped. ``trajectories`` lists the
+    U-turn can make the smoothed path stray a few millimetres more than the default 5 mm), or,
+    with ``relax_sigma`` > 0 (m), as the planner's ``relax_retime`` retries it: smoothed by
+    that much with :func:`relaxation`'s looser bound; a path that still fails (too short,
+    degenerate) is skipped. ``trajectories`` lists the
     retimed ones in input order, ``skipped`` counts the others. ``workers`` <= 1: in this
     process.
     """
-    outcomes = retime_many(paths, limits or RetimeLimits(), workers,
+    outcomes = retime_many(paths, limits or RetimeLimits(), workers, relax_sigma=relax_sigma,
                            fallback_deviation=fallback_deviation)
     trajectories = [outcome.trajectory for outcome in outcomes if outcome.trajectory is not None]
     return trajectories, len(outcomes) - len(trajectories)

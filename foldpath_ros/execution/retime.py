@@ -109,7 +109,6 @@ FIT_ATTEMPTS = 4
 # before the limits are scaled down for the whole path. A path the first try retimes is
 # retimed exactly as before. Violations spread over more than LOCAL_SHARE of the path's
 # length are not local: they scale the limits at once.
-LOCAL_FAILURES = ('would last',)
 # Only samples over a limit by more than LOCAL_RATIO are capped; a plan whose worst excess is
 # smaller is scaled as a whole, as before (a few per cent costs a few per cent of the time,
 # and a cap at a ramp's end, where the tangential jerk is spent, only moves the ramp).
@@ -150,19 +149,19 @@ def _poses_at(geometry, s, ds, dds):
     return values[:, :3], directions, velocities, accelerations, angular_velocities
 
 
-def _finite_difference_maxima(positions, directions, angular_velocities, dt):
-    """Return sampled maxima (speed, accel, jerk, angular velocity, angular acceleration)."""
-    if len(positions) < 4:
-        positions = np.concatenate([positions, np.repeat(positions[-1:], 4, axis=0)])
+def _finite_differences(positions, directions, angular_velocities, dt):
+    """
+    Return the sampled rates between samples, each a (K - n,) array.
+
+    ``(speed, acceleration, jerk, angular velocity, angular acceleration of the sampled
+    rotations, of the analytic angular velocities)``: ``n`` = 1, 2, 3, 1, 2, 1 (a value
+    between samples ``k`` and ``k + n``).
+    """
     d1 = np.diff(positions, axis=0)  # (K-1, 3)
     d2 = np.diff(d1, axis=0)
     d3 = np.diff(d2, axis=0)
-    speed = row_norms(d1).max() / dt
-    accel = row_norms(d2).max() / dt ** 2
-    jerk = row_norms(d3).max() / dt ** 3
     chord = row_norms(np.diff(directions, axis=0))  # (K-1,)
     angle = 2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0))  # (K-1,) rad per sample
-    omega = angle.max(initial=0.0) / dt
     # The rotation between consecutive samples as a vector (axis times angle): its change is
     # what the robot is asked to do, whatever the exactness of the arc-length map. The
     # analytic rates at the samples assume an exact map; where |dp/du| varies fast inside one
@@ -172,9 +171,20 @@ def _finite_difference_maxima(positions, directions, angular_velocities, dt):
     sine = row_norms(cross)
     ratio = np.where(sine > 1e-12, angle / np.maximum(sine, 1e-300), 1.0)
     sampled_rates = cross * (ratio / dt)[:, None]  # (K-1, 3) rad/s
-    alpha = max(row_norms(np.diff(angular_velocities, axis=0)).max(initial=0.0),
-                row_norms(np.diff(sampled_rates, axis=0)).max(initial=0.0)) / dt
-    return float(speed), float(accel), float(jerk), float(omega), float(alpha)
+    return (row_norms(d1) / dt, row_norms(d2) / dt ** 2, row_norms(d3) / dt ** 3, angle / dt,
+            row_norms(np.diff(sampled_rates, axis=0)) / dt,
+            row_norms(np.diff(angular_velocities, axis=0)) / dt)
+
+
+def _finite_difference_maxima(positions, directions, angular_velocities, dt):
+    """Return sampled maxima (speed, accel, jerk, angular velocity, angular acceleration)."""
+    if len(positions) < 4:
+        positions = np.concatenate([positions, np.repeat(positions[-1:], 4, axis=0)])
+    speed, accel, jerk, omega, alpha_sampled, alpha = _finite_differences(
+        positions, directions, angular_velocities, dt)
+    return (float(speed.max()), float(accel.max()), float(jerk.max()),
+            float(omega.max(initial=0.0)),
+            float(max(alpha.max(initial=0.0), alpha_sampled.max(initial=0.0))))
 
 
 def _local_caps(geometry, s, speed, samples, dt, limit_values):
@@ -192,6 +202,8 @@ def _local_caps(geometry, s, speed, samples, dt, limit_values):
     """
     positions, directions, accelerations, omegas = samples
     count = len(s)
+    _, accel, jerk, omega, alpha_sampled, alpha = _finite_differences(
+        positions, directions, omegas, dt)
 
     def at_samples(values, offsets):
         """Spread (K - n,) values between samples onto the samples they involve: (K,)."""
@@ -201,17 +213,10 @@ def _local_caps(geometry, s, speed, samples, dt, limit_values):
                                                           values)
         return out
 
-    accel = np.maximum(at_samples(row_norms(np.diff(positions, 2, axis=0)) / dt ** 2, (1,)),
-                       row_norms(accelerations))
-    jerk = at_samples(row_norms(np.diff(positions, 3, axis=0)) / dt ** 3, (1, 2))
-    chord = row_norms(np.diff(directions, axis=0))  # (K-1,)
-    angle = 2.0 * np.arcsin(np.clip(chord / 2.0, 0.0, 1.0))
-    omega = np.maximum(at_samples(angle / dt, (0, 1)), row_norms(omegas))
-    cross = np.cross(directions[:-1], directions[1:])
-    sine = row_norms(cross)
-    rates = cross * (np.where(sine > 1e-12, angle / np.maximum(sine, 1e-300), 1.0) / dt)[:, None]
-    alpha = np.maximum(at_samples(row_norms(np.diff(rates, axis=0)) / dt, (1,)),
-                       at_samples(row_norms(np.diff(omegas, axis=0)) / dt, (0, 1)))
+    accel = np.maximum(at_samples(accel, (1,)), row_norms(accelerations))
+    jerk = at_samples(jerk, (1, 2))
+    omega = np.maximum(at_samples(omega, (0, 1)), row_norms(omegas))
+    alpha = np.maximum(at_samples(alpha_sampled, (1,)), at_samples(alpha, (0, 1)))
     factor = np.ones(count)
     for values, limit, power in ((accel, limit_values[1], 0.5), (jerk, limit_values[2], 1 / 3),
                                  (omega, limit_values[3], 1.0), (alpha, limit_values[4], 0.5)):
@@ -277,7 +282,7 @@ def retime_path(path, limits=None):
     try:
         return _retime_poses(poses, first_row, last_row, limits, 0)
     except RetimeError as error:
-        if MAX_LOCAL_ROUNDS <= 0 or not any(word in str(error) for word in LOCAL_FAILURES):
+        if MAX_LOCAL_ROUNDS <= 0 or not getattr(error, 'retry_locally', False):
             raise
         try:
             return _retime_poses(poses, first_row, last_row, limits, MAX_LOCAL_ROUNDS)
@@ -291,6 +296,9 @@ def _retime_poses(poses, first_row, last_row, limits, local_limit):
     Retime validated ``poses`` (with overtravel rows); raise :class:`RetimeError` on failure.
 
     ``local_limit`` rounds of :func:`_local_caps` come before the limits are scaled down.
+    The error's ``retry_locally`` says whether local caps could change the outcome: some fit
+    was refused as too long and some plan broke a limit by more than :data:`LOCAL_RATIO` (with
+    neither, a retry with local rounds would plan exactly the same).
     """
     limit_values = (limits.spray_speed, limits.max_acceleration, limits.max_jerk,
                     limits.max_angular_velocity, limits.max_angular_acceleration)
@@ -299,6 +307,7 @@ def _retime_poses(poses, first_row, last_row, limits, local_limit):
     replans = 0
     weights = np.ones(len(poses))
     attempt = 0
+    any_too_long = localisable = False
     while attempt < FIT_ATTEMPTS:
         smoothing = 1.0 if attempt < FIT_ATTEMPTS - 1 else 0.0
         attempt += 1
@@ -321,6 +330,7 @@ def _retime_poses(poses, first_row, last_row, limits, local_limit):
         if fastest > MAX_SAMPLES * dt:
             failures.append(f'fit {attempt}: the trajectory would last at least {fastest:.0f} s '
                             f'(more than {MAX_SAMPLES} samples)')
+            any_too_long = True
             break
         local_rounds = 0
         for _ in range(MAX_REPLANS + local_limit + 1):
@@ -347,6 +357,7 @@ def _retime_poses(poses, first_row, last_row, limits, local_limit):
             if not finite:
                 failures.append(f'fit {attempt}: non-finite samples')
                 break
+            localisable = localisable or max(ratios[1:]) > LOCAL_RATIO
             if local_rounds < local_limit and max(ratios[1:]) > LOCAL_RATIO:
                 cap = _local_caps(geometry, s, ds, (positions, directions, accelerations, omegas),
                                   dt, limit_values)
@@ -379,6 +390,7 @@ def _retime_poses(poses, first_row, last_row, limits, local_limit):
             attempt = max(attempt, FIT_ATTEMPTS - 1)  # reweighting would refit the same
             continue
         if too_long:
+            any_too_long = True
             break  # fits with less smoothing would only be slower
         if not finite:
             attempt = max(attempt, FIT_ATTEMPTS - 1)  # reweighting would refit the same
@@ -407,7 +419,9 @@ def _retime_poses(poses, first_row, last_row, limits, local_limit):
             max_angular_velocity=measured[3], max_angular_acceleration=measured[4],
             max_deviation=deviation, limits=limits, replans=replans,
             _evaluate=_Evaluator(geometry, phases, duration))
-    raise RetimeError('no trajectory within the limits: ' + '; '.join(failures))
+    error = RetimeError('no trajectory within the limits: ' + '; '.join(failures))
+    error.retry_locally = any_too_long and localisable
+    raise error
 
 
 __all__ = ['RetimeError', 'RetimeLimits', 'Trajectory', 'retime_path', 'SPRAY_SPEED_BAND']

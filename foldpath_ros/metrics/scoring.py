@@ -32,8 +32,8 @@ For each category of the data set, for the samples of a split (``test`` by defau
   exact rasters as they are) (a refused prediction is retried once as the planner's
   ``relax_retime`` retries it, smoothed by
   :func:`foldpath_ros.execution.parallel.relax_smoothing` with a twice looser deviation
-  bound; the expert's paths once with a 2 cm bound,
-  :func:`foldpath_ros.execution.retime_all`; predicted paths that still cannot be retimed
+  bound; the expert's paths once with a 2 cm bound; both
+  by :func:`foldpath_ros.execution.retime_all`; predicted paths that still cannot be retimed
   paint nothing and are counted as ``retime_skipped``) and simulated on the part's mesh;
   coverage % and thickness CV averaged over samples.
 """
@@ -41,8 +41,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from foldpath_ros.checks import setting, validate
-from foldpath_ros.execution import (retime_all, retime_many, RetimeLimits, smooth_path,
-                                    suppress_duplicates)
+from foldpath_ros.execution import retime_all, RetimeLimits, smooth_path, suppress_duplicates
 from foldpath_ros.execution.limits import NETWORK_POSITION_SMOOTHING
 from foldpath_ros.execution.parallel import relax_smoothing
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
@@ -329,10 +328,9 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
             reference_traj, _ = retime_all(sample.paths, options.retime_limits)
             # a refused path retried as the planner retries it (relax_retime)
-            outcomes = retime_many(published, options.prediction_limits,
-                                   relax_sigma=relax_smoothing(options.path_smoothing))
-            predicted_traj = [o.trajectory for o in outcomes if o.trajectory is not None]
-            skipped = len(outcomes) - len(predicted_traj)
+            predicted_traj, skipped = retime_all(
+                published, options.prediction_limits,
+                relax_sigma=relax_smoothing(options.path_smoothing))
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
