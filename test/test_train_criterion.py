@@ -1,7 +1,7 @@
 """Tests of the FoldPath loss terms."""
 import math
 
-from foldpath_ros.train.criterion import focal_loss, LossWeights, SetCriterion
+from foldpath_ros.train.criterion import focal_loss, LossWeights, SetCriterion, shape_quality
 from foldpath_ros.train.matcher import hungarian_match
 from foldpath_ros.train.targets import PathTargets
 import pytest
@@ -93,6 +93,85 @@ def test_quality_target_binary_limits_and_detached():
     terms = SetCriterion(confidence_target='quality')(far, confidences, targets, match)
     all_negative = sum(float(p) ** 2 * -math.log(1 - float(p)) for p in confidences.flatten())
     assert terms.confidence.item() == pytest.approx(all_negative / 3, rel=1e-5)
+
+
+def _raster(s, passes=12, width=1.5, gap=0.12):
+    """Return a boustrophedon raster (positions, spray direction +y) at ``s`` in [-1, 1]."""
+    x = (s + 1.0) / 2.0 * passes * width
+    row = torch.clamp(x // width, max=passes - 1)
+    along = x - row * width
+    position = torch.stack([torch.where(row % 2 == 0, along, width - along),
+                            torch.zeros_like(x), row * gap], dim=-1)
+    return torch.cat([position, torch.tensor([0.0, 1.0, 0.0]).expand_as(position)], dim=-1)
+
+
+def test_shape_quality_ignores_phase_along_a_long_raster():
+    s = torch.linspace(-1.0, 1.0, 64)
+    gt = _raster(s)[None]  # 18 m of raster at 64 samples
+    ahead = _raster((s + 0.004).clamp(-1.0, 1.0))[None]  # the same raster, 3.6 cm ahead
+    assert shape_quality(gt, gt).item() == pytest.approx(1.0)
+    # at equal s the two are more than the 2.5 cm tolerance apart almost everywhere ...
+    pointwise = (torch.linalg.vector_norm(ahead[..., :3] - gt[..., :3], dim=-1) < 0.025)
+    assert pointwise.float().mean().item() < 0.05
+    # ... yet they trace one shape (only the U-turns' chords differ)
+    assert shape_quality(ahead, gt).item() > 0.8
+    offset = gt.clone()
+    offset[..., 2] += 0.05  # 5 cm off the surface everywhere: only crossings are near
+    assert shape_quality(offset, gt).item() < 0.1
+    turned = gt.clone()
+    turned[..., 3:] = torch.tensor([0.0, 0.9, 0.45])  # 27 degrees off the spray direction
+    assert shape_quality(turned, gt).item() == 0.0
+    half = _raster(torch.linspace(-1.0, 0.0, 64))[None]  # precision 1, recall ~1/2
+    assert 0.55 < shape_quality(half, gt).item() < 0.75
+    assert shape_quality(half, gt).item() == pytest.approx(shape_quality(gt, half).item(),
+                                                           abs=0.05)
+
+
+def test_shape_quality_chunks_give_the_same_scores(monkeypatch):
+    from foldpath_ros.train import criterion
+    torch.manual_seed(0)
+    gt = _raster(torch.linspace(-1.0, 1.0, 32))[None].repeat(5, 1, 1)
+    pred = gt + torch.cat([0.02 * torch.randn(5, 32, 3), torch.zeros(5, 32, 3)], dim=-1)
+    whole = shape_quality(pred, gt)
+    monkeypatch.setattr(criterion, 'SHAPE_CHUNK_ELEMENTS', 32 * 32 * 2)  # two paths a chunk
+    assert torch.equal(shape_quality(pred, gt), whole)
+    assert 0.0 < whole.min() and whole.max() < 1.0
+
+
+def test_shape_target_scores_matched_queries_by_shape():
+    poses, confidences, targets = make_case()
+    exact = poses.clone()
+    match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
+    b, q, g = match.batch_indices()
+    exact[b, q] = targets.paths[b, g]
+    binary = SetCriterion()(exact, confidences, targets, match)
+    shape = SetCriterion(confidence_target='shape')(exact, confidences, targets, match)
+    assert shape.confidence.item() == pytest.approx(binary.confidence.item(), rel=1e-6)
+    far = poses.clone()
+    far[..., :3] += 10.0
+    match = hungarian_match(far[..., :3], targets.paths[..., :3], targets.mask)
+    terms = SetCriterion(confidence_target='shape')(far, confidences, targets, match)
+    all_negative = sum(float(p) ** 2 * -math.log(1 - float(p)) for p in confidences.flatten())
+    assert terms.confidence.item() == pytest.approx(all_negative / 3, rel=1e-5)
+
+
+def test_blend_target_is_the_mean_of_quality_and_shape():
+    # one sample, one GT raster, one query that traces it 3.6 cm ahead
+    s = torch.linspace(-1.0, 1.0, 64)
+    gt = _raster(s)
+    ahead = _raster((s + 0.004).clamp(-1.0, 1.0))
+    targets = PathTargets(paths=gt[None, None], mask=torch.ones(1, 1, dtype=bool), counts=[1])
+    poses = ahead[None, None]
+    match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
+    confidence = torch.tensor([[0.6]])
+    pointwise = (torch.linalg.vector_norm(ahead[:, :3] - gt[:, :3], dim=-1) < 0.025).float()
+    expected = 0.5 * (pointwise.mean() + shape_quality(ahead[None], gt[None])[0])
+    terms = SetCriterion(confidence_target='blend')(poses, confidence, targets, match)
+    assert terms.confidence.item() == pytest.approx(
+        focal_loss(confidence, expected.reshape(1, 1)).item(), rel=1e-6)
+    for name in ('quality', 'shape'):  # and differs from either alone here
+        other = SetCriterion(confidence_target=name)(poses, confidence, targets, match)
+        assert abs(other.confidence.item() - terms.confidence.item()) > 1e-3
 
 
 def test_empty_batch_gives_confidence_only():

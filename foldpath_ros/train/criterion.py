@@ -27,6 +27,16 @@ Li et al. 2020, ``-|q - p|^γ (q log p + (1 - q) log(1 - p))``, which equals the
 for ``q ∈ {0, 1}``. Confidence then ranks paths by how good they are, not by whether a query
 was matched, which is what AP rewards and what resists the confidence head's overfitting.
 
+That quality compares the two paths at equal ``s``: a prediction that traces the GT's shape but
+runs a little ahead or behind along it fails the point-wise test, and the longer the path the
+less phase it takes (on a 19 m raster, 0.13 % of its length is the 2.5 cm tolerance), so long
+paths are scored low whatever their shape: the shelves' outer back rasters, the largest panel,
+fell under the node's threshold at F 0.56-0.87 (issue 12, nineteenth session).
+``confidence_target='shape'`` scores the shape instead, as the metric's F-score does without a
+common parametrisation: :func:`shape_quality`, the F-score of the share of each path's samples
+within ``quality_distance`` of the other path's polyline, with directions within
+``quality_angle_deg``; ``'blend'`` the mean of the two.
+
 :class:`TrainingLoss` puts the pieces together for one batch: the model's training forward,
 the Hungarian matching it asks for, the terms of the matched pairs.
 """
@@ -39,7 +49,9 @@ import torch.nn.functional as F
 
 from .matcher import hungarian_match
 
-CONFIDENCE_TARGETS = ('binary', 'quality')
+CONFIDENCE_TARGETS = ('binary', 'quality', 'shape', 'blend')
+# Point-segment pairs per chunk of shape_quality (bounds its memory to some 100 MB).
+SHAPE_CHUNK_ELEMENTS = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -120,6 +132,54 @@ def focal_loss(probabilities, targets, gamma=2.0, alpha=None, eps=1e-6, from_log
     return loss
 
 
+def _near_polyline(points, directions, line, line_directions, distance, min_cosine):
+    """
+    Return ``(M, T)`` bool: sample ``t`` of path ``m`` lies near path ``m`` of ``line``.
+
+    Near: within ``distance`` of one of ``line``'s segments ``(M, S, 3)`` (S >= 2 samples),
+    with its direction within ``acos(min_cosine)`` of the line's direction there (the
+    segment's end directions interpolated at the closest point).
+    """
+    start, end = line[:, :-1], line[:, 1:]  # (M, S-1, 3)
+    chord = end - start
+    length2 = (chord * chord).sum(dim=-1).clamp_min(1e-12)  # (M, S-1)
+    offset = points[:, :, None, :] - start[:, None]  # (M, T, S-1, 3)
+    u = ((offset * chord[:, None]).sum(dim=-1) / length2[:, None]).clamp(0.0, 1.0)  # (M, T, S-1)
+    gap = torch.linalg.vector_norm(offset - u[..., None] * chord[:, None], dim=-1)
+    along = torch.lerp(line_directions[:, None, :-1], line_directions[:, None, 1:], u[..., None])
+    cosine = F.cosine_similarity(directions[:, :, None], along, dim=-1, eps=1e-8)
+    return ((gap < distance) & (cosine > min_cosine)).any(dim=-1)
+
+
+def shape_quality(pred, gt, distance=DELTA, angle_deg=THETA_DEG):
+    """
+    Return ``(M,)``: how well each predicted path ``(M, T, 6)`` traces its GT ``(M, S, 6)``.
+
+    The F-score of precision (the share of the prediction's samples near the GT's polyline)
+    and recall (the share of the GT's samples near the prediction's), near meaning within
+    ``distance`` with directions within ``angle_deg`` (:func:`_near_polyline`). Unlike the
+    equal-``s`` comparison of ``confidence_target='quality'`` it does not depend on where
+    along the path each sample falls; like the metric's F-score it needs both paths to cover
+    each other. Computed without gradient.
+    """
+    with torch.no_grad():
+        min_cosine = math.cos(math.radians(angle_deg))
+        directions = F.normalize(pred[..., 3:], dim=-1, eps=1e-8)
+        gt_directions = F.normalize(gt[..., 3:], dim=-1, eps=1e-8)
+        scores = []
+        # paths in chunks: the point-segment tables are (chunk, T, S) large
+        chunk = max(1, SHAPE_CHUNK_ELEMENTS // max(pred.shape[1] * gt.shape[1], 1))
+        for first in range(0, pred.shape[0], chunk):
+            rows = slice(first, first + chunk)
+            precision = _near_polyline(pred[rows, :, :3], directions[rows], gt[rows, :, :3],
+                                       gt_directions[rows], distance, min_cosine)
+            recall = _near_polyline(gt[rows, :, :3], gt_directions[rows], pred[rows, :, :3],
+                                    directions[rows], distance, min_cosine)
+            precision, recall = precision.float().mean(dim=-1), recall.float().mean(dim=-1)
+            scores.append(2.0 * precision * recall / (precision + recall).clamp_min(1e-12))
+        return torch.cat(scores) if scores else pred.new_zeros(0)
+
+
 class SetCriterion:
     """
     Matched-path loss of FoldPath (see the module docstring for the terms).
@@ -133,7 +193,7 @@ class SetCriterion:
     alpha
         focal α or ``None`` (paper: none).
     confidence_target
-        ``'binary'`` (paper) or ``'quality'``.
+        ``'binary'`` (paper), ``'quality'``, ``'shape'`` or ``'blend'``.
     quality_distance
         position tolerance of the quality target (normalised units; default
         the F-score's δ, ``foldpath_ros.metrics.ap_dtw.DELTA``).
@@ -161,6 +221,7 @@ class SetCriterion:
         self.alpha = alpha
         self.confidence_target = confidence_target
         self.quality_distance = quality_distance
+        self.quality_angle_deg = quality_angle_deg
         self.quality_cos = math.cos(math.radians(quality_angle_deg))
 
     def __call__(self, poses, confidences, targets, match, normalizer=None, logits=False):
@@ -217,7 +278,13 @@ class SetCriterion:
         else:
             with torch.no_grad():
                 good = (distance < self.quality_distance) & (cosine > self.quality_cos)
-                conf_target[batch_idx, query_idx] = good.to(conf_target.dtype).mean(dim=-1)
+                pointwise = good.to(conf_target.dtype).mean(dim=-1)  # (M,)
+            if self.confidence_target != 'quality':
+                shape = shape_quality(matched_pred.detach(), matched_gt, self.quality_distance,
+                                      self.quality_angle_deg).to(conf_target.dtype)
+            conf_target[batch_idx, query_idx] = {
+                'quality': lambda: pointwise, 'shape': lambda: shape,
+                'blend': lambda: 0.5 * (pointwise + shape)}[self.confidence_target]()
         confidence = focal_loss(confidences, conf_target, self.gamma, self.alpha,
                                 from_logits=logits).sum() \
             / normalizer
