@@ -1,6 +1,7 @@
 """Tests of the FoldPath loss terms."""
 import math
 
+from foldpath_ros.metrics.ap_dtw import DELTA
 from foldpath_ros.train.criterion import focal_loss, LossWeights, SetCriterion, shape_quality
 from foldpath_ros.train.matcher import hungarian_match
 from foldpath_ros.train.targets import PathTargets
@@ -111,7 +112,7 @@ def test_shape_quality_ignores_phase_along_a_long_raster():
     ahead = _raster((s + 0.004).clamp(-1.0, 1.0))[None]  # the same raster, 3.6 cm ahead
     assert shape_quality(gt, gt).item() == pytest.approx(1.0)
     # at equal s the two are more than the 2.5 cm tolerance apart almost everywhere ...
-    pointwise = (torch.linalg.vector_norm(ahead[..., :3] - gt[..., :3], dim=-1) < 0.025)
+    pointwise = (torch.linalg.vector_norm(ahead[..., :3] - gt[..., :3], dim=-1) < DELTA)
     assert pointwise.float().mean().item() < 0.05
     # ... yet they trace one shape (only the U-turns' chords differ)
     assert shape_quality(ahead, gt).item() > 0.8
@@ -136,6 +137,21 @@ def test_shape_quality_chunks_give_the_same_scores(monkeypatch):
     monkeypatch.setattr(criterion, 'SHAPE_CHUNK_ELEMENTS', 32 * 32 * 2)  # two paths a chunk
     assert torch.equal(shape_quality(pred, gt), whole)
     assert 0.0 < whole.min() and whole.max() < 1.0
+
+
+def test_shape_quality_other_sample_counts_repeats_and_empty_batches():
+    # the GT at 64 samples, the prediction at 200 along the same raster: the same shape (0.91:
+    # only where the coarse polyline cuts a U-turn's corner do they part)
+    gt = _raster(torch.linspace(-1.0, 1.0, 64))[None]
+    dense = _raster(torch.linspace(-1.0, 1.0, 200))[None]
+    assert shape_quality(dense, gt).item() > 0.85
+    assert shape_quality(gt, dense).item() > 0.85
+    # a GT that dwells (repeated samples: zero-length segments) scores as without the repeats
+    dwelling = torch.cat([gt[:, :1].repeat(1, 5, 1), gt], dim=1)
+    assert shape_quality(gt, dwelling).item() == pytest.approx(1.0)
+    assert shape_quality(torch.zeros(0, 8, 6), torch.zeros(0, 8, 6)).shape == (0,)
+    with pytest.raises(ValueError, match='at least 2 samples'):
+        shape_quality(gt[:, :1], gt)
 
 
 def test_shape_target_scores_matched_queries_by_shape():
@@ -164,7 +180,7 @@ def test_blend_target_is_the_mean_of_quality_and_shape():
     poses = ahead[None, None]
     match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
     confidence = torch.tensor([[0.6]])
-    pointwise = (torch.linalg.vector_norm(ahead[:, :3] - gt[:, :3], dim=-1) < 0.025).float()
+    pointwise = (torch.linalg.vector_norm(ahead[:, :3] - gt[:, :3], dim=-1) < DELTA).float()
     expected = 0.5 * (pointwise.mean() + shape_quality(ahead[None], gt[None])[0])
     terms = SetCriterion(confidence_target='blend')(poses, confidence, targets, match)
     assert terms.confidence.item() == pytest.approx(

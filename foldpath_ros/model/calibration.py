@@ -4,7 +4,8 @@ Confidence calibration: make a checkpoint's confidences mean what the default th
 A confidence head trained on a quality-aware target (``train.confidence_target: quality``,
 ``shape`` or ``blend``)
 ranks a model's paths by how good they are, which is what AP rewards, but its values are
-expected qualities (the share of a path's samples within tolerance), not probabilities that
+expected qualities (the share of a path's samples within tolerance, a shape F-score, or their
+mean), not probabilities that
 a path is a true stroke: at the planner's threshold 0.5 it keeps about half of the paths the
 expert paints. Platt scaling fixes that without touching the ranking:
 

@@ -32,10 +32,13 @@ runs a little ahead or behind along it fails the point-wise test, and the longer
 less phase it takes (on a 19 m raster, 0.13 % of its length is the 2.5 cm tolerance), so long
 paths are scored low whatever their shape: the shelves' outer back rasters, the largest panel,
 fell under the node's threshold at F 0.56-0.87 (issue 12, nineteenth session).
-``confidence_target='shape'`` scores the shape instead, as the metric's F-score does without a
-common parametrisation: :func:`shape_quality`, the F-score of the share of each path's samples
-within ``quality_distance`` of the other path's polyline, with directions within
-``quality_angle_deg``; ``'blend'`` the mean of the two.
+``confidence_target='shape'`` scores the shape instead, with no common parametrisation:
+:func:`shape_quality`, the F-score of the share of each path's samples within
+``quality_distance`` of the other path's polyline, with directions within
+``quality_angle_deg``. It is order-free (any segment may be a sample's partner), where the
+metric's F-score pairs samples along a monotone DTW alignment, so a path that retraces one row
+scores higher here than there; ``'blend'``, the mean of the two targets, keeps the equal-s
+term's sense of order.
 
 :class:`TrainingLoss` puts the pieces together for one batch: the model's training forward,
 the Hungarian matching it asks for, the terms of the matched pairs.
@@ -160,8 +163,11 @@ def shape_quality(pred, gt, distance=DELTA, angle_deg=THETA_DEG):
     ``distance`` with directions within ``angle_deg`` (:func:`_near_polyline`). Unlike the
     equal-``s`` comparison of ``confidence_target='quality'`` it does not depend on where
     along the path each sample falls; like the metric's F-score it needs both paths to cover
-    each other. Computed without gradient.
+    each other. Computed without gradient. Both paths need at least 2 samples (a polyline).
     """
+    if pred.shape[-2] < 2 or gt.shape[-2] < 2:
+        raise ValueError(f'shape_quality needs paths of at least 2 samples, got '
+                         f'{pred.shape[-2]} and {gt.shape[-2]}')
     with torch.no_grad():
         min_cosine = math.cos(math.radians(angle_deg))
         directions = F.normalize(pred[..., 3:], dim=-1, eps=1e-8)
@@ -279,12 +285,12 @@ class SetCriterion:
             with torch.no_grad():
                 good = (distance < self.quality_distance) & (cosine > self.quality_cos)
                 pointwise = good.to(conf_target.dtype).mean(dim=-1)  # (M,)
+            quality = pointwise
             if self.confidence_target != 'quality':
                 shape = shape_quality(matched_pred.detach(), matched_gt, self.quality_distance,
                                       self.quality_angle_deg).to(conf_target.dtype)
-            conf_target[batch_idx, query_idx] = {
-                'quality': lambda: pointwise, 'shape': lambda: shape,
-                'blend': lambda: 0.5 * (pointwise + shape)}[self.confidence_target]()
+                quality = shape if self.confidence_target == 'shape' else 0.5 * (pointwise + shape)
+            conf_target[batch_idx, query_idx] = quality
         confidence = focal_loss(confidences, conf_target, self.gamma, self.alpha,
                                 from_logits=logits).sum() \
             / normalizer
