@@ -78,20 +78,21 @@ def test_gradients_reach_only_matched_path_outputs():
     assert (confidences.grad != 0).all()  # every query gets a confidence target
 
 
-def test_quality_target_binary_limits_and_detached():
+@pytest.mark.parametrize('target', ['quality', 'shape', 'blend'])
+def test_quality_targets_binary_limits_and_detached(target):
     poses, confidences, targets = make_case()
     exact = poses.clone()
     match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
     b, q, g = match.batch_indices()
     exact[b, q] = targets.paths[b, g]  # perfect predictions: quality 1 everywhere
     binary = SetCriterion()(exact, confidences, targets, match)
-    quality = SetCriterion(confidence_target='quality')(exact, confidences, targets, match)
+    quality = SetCriterion(confidence_target=target)(exact, confidences, targets, match)
     assert quality.confidence.item() == pytest.approx(binary.confidence.item(), rel=1e-6)
     # Far-off predictions: quality 0, so matched queries are pushed down like negatives.
     far = poses.clone()
     far[..., :3] += 10.0
     match = hungarian_match(far[..., :3], targets.paths[..., :3], targets.mask)
-    terms = SetCriterion(confidence_target='quality')(far, confidences, targets, match)
+    terms = SetCriterion(confidence_target=target)(far, confidences, targets, match)
     all_negative = sum(float(p) ** 2 * -math.log(1 - float(p)) for p in confidences.flatten())
     assert terms.confidence.item() == pytest.approx(all_negative / 3, rel=1e-5)
 
@@ -152,23 +153,6 @@ def test_shape_quality_other_sample_counts_repeats_and_empty_batches():
     assert shape_quality(torch.zeros(0, 8, 6), torch.zeros(0, 8, 6)).shape == (0,)
     with pytest.raises(ValueError, match='at least 2 samples'):
         shape_quality(gt[:, :1], gt)
-
-
-def test_shape_target_scores_matched_queries_by_shape():
-    poses, confidences, targets = make_case()
-    exact = poses.clone()
-    match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
-    b, q, g = match.batch_indices()
-    exact[b, q] = targets.paths[b, g]
-    binary = SetCriterion()(exact, confidences, targets, match)
-    shape = SetCriterion(confidence_target='shape')(exact, confidences, targets, match)
-    assert shape.confidence.item() == pytest.approx(binary.confidence.item(), rel=1e-6)
-    far = poses.clone()
-    far[..., :3] += 10.0
-    match = hungarian_match(far[..., :3], targets.paths[..., :3], targets.mask)
-    terms = SetCriterion(confidence_target='shape')(far, confidences, targets, match)
-    all_negative = sum(float(p) ** 2 * -math.log(1 - float(p)) for p in confidences.flatten())
-    assert terms.confidence.item() == pytest.approx(all_negative / 3, rel=1e-5)
 
 
 def test_blend_target_is_the_mean_of_quality_and_shape():
