@@ -24,7 +24,11 @@ and tolerances) and prints:
   ``published`` (one at or above the confidence threshold that the node keeps), else
   ``below_threshold`` (a good one only under the threshold), ``duplicate`` (a good one the
   node drops as a repeat of a more confident path, :func:`scoring.fscore_matrices`'
-  ``with_duplicates``) or ``not_predicted`` (none at F >= 0.5).
+  ``with_duplicates``) or ``not_predicted`` (none at F >= 0.5); and the same classes weighed by
+  length, per spray direction: each stroke's share of its part's stroke length, averaged over
+  the parts (what coverage loses is area, and one long raster can be a quarter of a part);
+- the published false positives: how many paths the node would publish have no stroke at
+  F >= 0.5, and their median confidence (how much a lower threshold would buy of them).
 
 No retiming or coverage: under a minute on 50 parts with ``--workers 2``.
 """
@@ -74,7 +78,9 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
     Keys: ``'by_confidence'`` and ``'by_best_f'`` (:func:`ap_dtw.ap_summary` of each ranking),
     ``'all'``, ``'by_direction'`` and ``'by_length'`` (:func:`summary` of the strokes' best F;
     length groups named ``'0.5-1 m'``), ``'unpainted'`` (stroke counts by
-    :data:`UNPAINTED`), ``'samples'``.
+    :data:`UNPAINTED`), ``'unpainted_length'`` (``{reason: {direction: share}}``, the strokes'
+    mean share of their part's stroke length, 0-1, summing to 1), ``'published_false'``
+    (``{'paths', 'median_confidence'}``), ``'samples'``.
     """
     from foldpath_ros.data import paintnet
     from foldpath_ros.data.sampling import arc_length
@@ -88,16 +94,24 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
     own_best = [f.max(axis=1) if f.size else np.zeros(f.shape[0]) for f in fscores]
     best, groups, lengths = [], [], []
     unpainted = dict.fromkeys(UNPAINTED, 0)
-    for matrix, conf, dup, name in zip(fscores, confidences, duplicates, names):
+    unpainted_length = {reason: {} for reason in UNPAINTED}
+    false_confidences = []
+    for matrix, conf, dup, own, name in zip(fscores, confidences, duplicates, own_best, names):
         published = (conf >= options.confidence_threshold) & ~dup
-        for g in range(matrix.shape[1]):
-            unpainted[unpainted_reason(matrix[:, g], published, dup)] += 1
+        false_confidences.extend(conf[published & (own < 0.5)].tolist())
         # the strokes only: fscore_matrices has read the meshes it needed for the snap
         paths = paintnet.read_trajectory(Path(data_root) / category / name
                                          / paintnet.TRAJECTORY_FILE)
+        part_groups = [direction_group(poses) for poses in paths]
+        part_lengths = [float(arc_length(poses[:, :3])[-1]) for poses in paths]
+        for g, (group, length) in enumerate(zip(part_groups, part_lengths)):
+            reason = unpainted_reason(matrix[:, g], published, dup)
+            unpainted[reason] += 1
+            shares = unpainted_length[reason]
+            shares[group] = shares.get(group, 0.0) + length / sum(part_lengths) / len(names)
         best.append(matrix.max(axis=0) if matrix.size else np.zeros(matrix.shape[1]))
-        groups.extend(direction_group(poses) for poses in paths)
-        lengths.extend(float(arc_length(poses[:, :3])[-1]) for poses in paths)
+        groups.extend(part_groups)
+        lengths.extend(part_lengths)
     best, groups, lengths = np.concatenate(best), np.asarray(groups), np.asarray(lengths)
     by_length = {}
     for low, high in zip(LENGTH_BINS_M[:-1], LENGTH_BINS_M[1:]):
@@ -112,7 +126,12 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
             'by_direction': {group: summary(best[groups == group])
                              for group in sorted(set(groups.tolist()))},
             'by_length': by_length,
-            'unpainted': unpainted}
+            'unpainted': unpainted,
+            'unpainted_length': {reason: dict(sorted(shares.items()))
+                                 for reason, shares in unpainted_length.items()},
+            'published_false': {'paths': len(false_confidences),
+                                'median_confidence': (float(np.median(false_confidences))
+                                                      if false_confidences else None)}}
 
 
 def _row(label, values):
@@ -149,6 +168,15 @@ def main(argv=None):
         print(_row(label, values))
     print('\nstrokes by their best path the node would publish (F >= 0.5): '
           + ', '.join(f'{key} {count}' for key, count in result['unpainted'].items()))
+    for reason, shares in result['unpainted_length'].items():
+        if reason != 'published' and shares:
+            print(f"{reason}, % of a part's stroke length (mean over parts): "
+                  + ', '.join(f'spray {group} {100 * share:.2f}'
+                              for group, share in shares.items()))
+    false = result['published_false']
+    if false['paths']:
+        print(f"published paths with no stroke at F >= 0.5: {false['paths']}, median "
+              f"confidence {false['median_confidence']:.2f}")
     return 0
 
 

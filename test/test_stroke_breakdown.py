@@ -36,11 +36,17 @@ def test_a_dropped_face_is_found_in_its_direction_group(script, dataset, tmp_pat
     confidences equal, ranking by confidence and by best F agree.
     """
     dropped = kept = 0
-    for name in paintnet.read_split(dataset, 'cuboids', 'test'):
+    top_shares = []  # each part's top stroke length over its stroke length
+    names = paintnet.read_split(dataset, 'cuboids', 'test')
+    for name in names:
         paths = paintnet.read_sample(dataset / 'cuboids' / name).paths
         chosen = [p for p in paths if script.direction_group(p) != '-z']
         dropped += len(paths) - len(chosen)
         kept += len(chosen)
+        lengths = {id(p): float(np.linalg.norm(np.diff(p[:, :3], axis=0), axis=1).sum())
+                   for p in paths}
+        top_shares.append(sum(lengths[id(p)] for p in paths
+                              if script.direction_group(p) == '-z') / sum(lengths.values()))
         layout.write_prediction(tmp_path / 'pred', 'cuboids', name, chosen,
                                 np.full(len(chosen), 0.9))
     assert dropped >= 2 and kept >= 4  # a top face per part, the walls kept
@@ -58,6 +64,13 @@ def test_a_dropped_face_is_found_in_its_direction_group(script, dataset, tmp_pat
     assert result['by_best_f']['AP_DTW'] == pytest.approx(result['by_confidence']['AP_DTW'])
     assert result['unpainted'] == {'published': kept, 'below_threshold': 0, 'duplicate': 0,
                                    'not_predicted': dropped}
+    # by length: the top faces' mean share of their part's stroke length is what is lost
+    shares = result['unpainted_length']
+    assert shares['not_predicted'] == {'-z': pytest.approx(np.mean(top_shares))}
+    assert shares['below_threshold'] == {} and shares['duplicate'] == {}
+    assert '-z' not in shares['published']
+    assert sum(shares['published'].values()) == pytest.approx(1.0 - np.mean(top_shares))
+    assert result['published_false'] == {'paths': 0, 'median_confidence': None}
 
 
 def test_ranking_by_best_f_recovers_what_bad_confidences_lose(script, dataset, tmp_path):
@@ -73,6 +86,8 @@ def test_ranking_by_best_f_recovers_what_bad_confidences_lose(script, dataset, t
     assert result['by_best_f']['AP_DTW'] == pytest.approx(100.0)
     assert result['by_confidence']['AP_DTW'] < 95.0
     assert result['unpainted']['published'] == result['all']['strokes']  # 0.5 is published
+    # the wrong path is published (0.99) and paints no stroke: one per part
+    assert result['published_false'] == {'paths': 2, 'median_confidence': pytest.approx(0.99)}
 
 
 def test_a_good_path_under_a_poorer_copy_counts_as_dropped(script):
