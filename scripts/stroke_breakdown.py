@@ -40,6 +40,8 @@ import numpy as np
 
 LENGTH_BINS_M = (0.0, 0.5, 1.0, 2.0, 5.0, np.inf)
 UNPAINTED = ('published', 'below_threshold', 'duplicate', 'not_predicted')
+GOOD_F = 0.5
+"""F at which a path counts as painting a stroke (AP_DTW's lowest tau)."""
 
 
 def unpainted_reason(column, published, duplicates):
@@ -49,7 +51,7 @@ def unpainted_reason(column, published, duplicates):
     ``column`` (N,) the predictions' F on it, ``published`` (N,) bool the predictions the node
     publishes, ``duplicates`` (N,) bool those it drops as repeats.
     """
-    good = np.asarray(column) >= 0.5
+    good = np.asarray(column) >= GOOD_F
     if np.any(good & published):
         return 'published'
     if np.any(good & ~duplicates):
@@ -98,17 +100,18 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
     false_confidences = []
     for matrix, conf, dup, own, name in zip(fscores, confidences, duplicates, own_best, names):
         published = (conf >= options.confidence_threshold) & ~dup
-        false_confidences.extend(conf[published & (own < 0.5)].tolist())
+        false_confidences.extend(conf[published & (own < GOOD_F)].tolist())
         # the strokes only: fscore_matrices has read the meshes it needed for the snap
         paths = paintnet.read_trajectory(Path(data_root) / category / name
                                          / paintnet.TRAJECTORY_FILE)
         part_groups = [direction_group(poses) for poses in paths]
         part_lengths = [float(arc_length(poses[:, :3])[-1]) for poses in paths]
+        weight = 1.0 / (sum(part_lengths) * len(names))  # a stroke's share, averaged over parts
         for g, (group, length) in enumerate(zip(part_groups, part_lengths)):
             reason = unpainted_reason(matrix[:, g], published, dup)
             unpainted[reason] += 1
             shares = unpainted_length[reason]
-            shares[group] = shares.get(group, 0.0) + length / sum(part_lengths) / len(names)
+            shares[group] = shares.get(group, 0.0) + length * weight
         best.append(matrix.max(axis=0) if matrix.size else np.zeros(matrix.shape[1]))
         groups.extend(part_groups)
         lengths.extend(part_lengths)

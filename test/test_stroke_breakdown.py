@@ -43,10 +43,10 @@ def test_a_dropped_face_is_found_in_its_direction_group(script, dataset, tmp_pat
         chosen = [p for p in paths if script.direction_group(p) != '-z']
         dropped += len(paths) - len(chosen)
         kept += len(chosen)
-        lengths = {id(p): float(np.linalg.norm(np.diff(p[:, :3], axis=0), axis=1).sum())
-                   for p in paths}
-        top_shares.append(sum(lengths[id(p)] for p in paths
-                              if script.direction_group(p) == '-z') / sum(lengths.values()))
+        lengths = np.array([np.linalg.norm(np.diff(p[:, :3], axis=0), axis=1).sum()
+                            for p in paths])
+        top = np.array([script.direction_group(p) == '-z' for p in paths])
+        top_shares.append(lengths[top].sum() / lengths.sum())
         layout.write_prediction(tmp_path / 'pred', 'cuboids', name, chosen,
                                 np.full(len(chosen), 0.9))
     assert dropped >= 2 and kept >= 4  # a top face per part, the walls kept
