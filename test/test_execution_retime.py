@@ -509,3 +509,43 @@ def test_a_kink_the_grid_misses_slows_the_gun_there_only(monkeypatch):
     monkeypatch.setattr(retime, 'MAX_LOCAL_ROUNDS', 0)
     with pytest.raises(RetimeError, match='would last'):
         retime_path(path, limits)
+
+
+def test_a_raster_the_relaxed_retry_refuses_gets_a_last_resort():
+    # A real network path: the shipped shelves model's 18 m outer-back raster of one test part
+    # (384 poses, as the coverage scoring hands it to the retimer; test/fixtures/README.md).
+    # Its U-turns are sampled a few centimetres apart: smoothed 3 cm, the fits still stray
+    # 18-25 mm from it, over the relaxed retry's 10 mm, and refused, its panel (a fifth of the
+    # part) went unpainted. The last resort, four times the 5 mm bound, retimes it.
+    from pathlib import Path
+
+    from foldpath_ros.execution import retime_many
+    from foldpath_ros.execution.parallel import relax_smoothing, relaxations
+    from foldpath_ros.execution.path_filter import smooth_path
+
+    path = np.load(Path(__file__).parent / 'fixtures' / 'shelves_raster_last_resort.npy')
+    limits = RetimeLimits(position_smoothing=0.0025)
+    sigma = relax_smoothing(0.015)
+    (relaxed, _), (last, last_note) = relaxations(limits, sigma)
+    assert relaxed.max_deviation == pytest.approx(2 * limits.max_deviation)
+    assert last.max_deviation == pytest.approx(4 * limits.max_deviation)
+    smoother = smooth_path(path, sigma)
+    with pytest.raises(RetimeError):
+        retime_path(path, limits)
+    with pytest.raises(RetimeError):
+        retime_path(smoother, relaxed)
+    (outcome,) = retime_many([path], limits, relax_sigma=sigma)
+    assert outcome.relaxed == last_note and 'last resort' in last_note
+    assert_within_limits(outcome.trajectory, last)
+    np.testing.assert_allclose(outcome.path, smoother)  # it follows the smoothed path
+    # within the last resort's accepted deviation of it (the bound beyond 3 standard
+    # deviations of the position smoothing: 27.5 mm), measured to its segments
+    a, b = smoother[:-1, :3], smoother[1:, :3]
+    points = outcome.trajectory.positions[::5]
+    along = np.einsum('psk,sk->ps', points[:, None] - a[None], b - a) / np.sum((b - a) ** 2, 1)
+    nearest = a[None] + np.clip(along, 0.0, 1.0)[..., None] * (b - a)[None]
+    assert np.linalg.norm(points[:, None] - nearest, axis=2).min(axis=1).max() <= (
+        last.max_deviation + 3 * last.position_smoothing + 1e-4)
+    assert outcome.trajectory.path_length > 17.0
+    assert outcome.trajectory.duration < 2.5 * outcome.trajectory.path_length / last.spray_speed
+    assert np.mean(outcome.trajectory.spraying) > 0.5

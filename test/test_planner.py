@@ -559,3 +559,24 @@ def test_a_path_whose_spray_direction_flips_is_split_not_dropped():
     expected = np.linalg.norm(result.paths[0][0, :3] - np.zeros(3)) + sum(
         np.linalg.norm(a[-1, :3] - b[0, :3]) for a, b in zip(result.paths, result.paths[1:]))
     assert result.transit == pytest.approx(expected)
+
+
+def test_the_planner_retimes_a_raster_with_its_last_resort_and_says_so():
+    """A raster both the as-is and the relaxed retime refuse is kept, relaxed 4x, reported."""
+    from pathlib import Path
+
+    from foldpath_ros.execution.plan_retime import order_and_retime
+
+    # test/fixtures/README.md; test_execution_retime retimes it with the scoring's limits
+    path = np.load(Path(__file__).parent / 'fixtures' / 'shelves_raster_last_resort.npy')
+    # home at its start, so the path is executed in the direction it was predicted
+    settings = PlannerSettings().replace(home=tuple(path[0, :3]))
+    result = order_and_retime([path], [0], settings, workers=1)
+    assert not result.dropped
+    (trajectory,) = result.trajectories
+    assert trajectory is not None and trajectory.path_length > 17.0
+    ((query, note),) = result.relaxed
+    assert query == 0 and note.endswith('max_deviation 20 mm, last resort')
+    without = order_and_retime([path], [0], settings.replace(relax_retime=False), workers=1)
+    ((dropped, reason),) = without.dropped
+    assert dropped == 0 and 'no trajectory within the limits' in reason and not without.relaxed

@@ -11,9 +11,9 @@ The stages, in the order the planner runs them:
   :class:`Trajectory`), the spline fit in :mod:`.geometry`, the 1-DoF plan along the arc
   length in :mod:`.zones`.
 - :mod:`.parallel`: many paths across worker processes (:func:`retime_many`, with budgets
-  and a relaxed retry; :func:`retime_all`, the simple offline form).
+  and relaxed retries; :func:`retime_all`, the simple offline form).
 - :mod:`.plan_retime`: a plan's candidates to ordered, retimed paths in bounded time
-  (duplicate suppression, splitting at direction flips, one relaxed retry).
+  (duplicate suppression, splitting at direction flips, relaxed retries).
 """
 from foldpath_ros.execution.limits import RetimeError, RetimeLimits, Trajectory
 from foldpath_ros.execution.ordering import estimate_cell_time, ExecutionOrder, order_paths

@@ -34,8 +34,10 @@ import numpy as np
 
 # Automatic worker count: one per CPU core, at most this many.
 MAX_AUTO_WORKERS = 4
-# A relaxed retry accepts this many times the deviation bound.
+# A relaxed retry accepts this many times the deviation bound; a path it still refuses gets one
+# last try, the same smoothed path with this many times the bound.
 RELAX_DEVIATION = 2.0
+LAST_RESORT_DEVIATION = 4.0
 # How often (s) the waiting side checks the plan budget and cancellation.
 POLL_PERIOD = 0.05
 
@@ -101,33 +103,43 @@ def relax_smoothing(path_smoothing):
     Return the smoothing (m) of a refused path's relaxed retry after a ``path_smoothing`` low-pass.
 
     Twice the low-pass, at least 2 cm: the planner's ``relax_retime`` and the coverage scoring
-    retry a refused path with it (and :func:`relaxation`'s looser bound).
+    retry a refused path with it (and :func:`relaxations`' looser bounds).
     """
     return 2.0 * max(path_smoothing, 0.01)
 
 
-def relaxation(limits, sigma):
+def relaxations(limits, sigma):
     """
-    Return ``(looser, note)``: the limits of the relaxed retry after smoothing by ``sigma`` (m).
+    Return ``[(looser, note), ...]``: the limits of the relaxed retries, smoothed by ``sigma``.
 
-    The deviation bound is :data:`RELAX_DEVIATION` times looser; ``note`` says so in words.
+    In the order they are tried on the path smoothed by ``sigma`` (m): the deviation bound
+    :data:`RELAX_DEVIATION` times looser, then, for a path that still fails, a last resort
+    :data:`LAST_RESORT_DEVIATION` times looser. ``note`` says each in words. A long raster
+    whose U-turns the network samples a few centimetres apart can need the last one: the
+    gun then strays from those turns by up to that bound (beyond the position smoothing's 3
+    standard deviations, ``RetimeLimits.max_deviation``; 27.5 mm at the defaults), where
+    refusing the path leaves its panel unpainted.
     """
-    looser = replace(limits, max_deviation=RELAX_DEVIATION * limits.max_deviation)
-    return looser, (f'smoothed {1e3 * sigma:.0f} mm and max_deviation '
-                    f'{1e3 * looser.max_deviation:.0f} mm')
+    steps = []
+    for factor, label in ((RELAX_DEVIATION, ''), (LAST_RESORT_DEVIATION, ', last resort')):
+        looser = replace(limits, max_deviation=factor * limits.max_deviation)
+        steps.append((looser, f'smoothed {1e3 * sigma:.0f} mm and max_deviation '
+                              f'{1e3 * looser.max_deviation:.0f} mm{label}'))
+    return steps
 
 
 def _relaxations(path, limits, relax_sigma, fallback_deviation=0.0):
     """
-    Yield ``(path, limits, note)``: the path as given, then at most one relaxed version.
+    Yield ``(path, limits, note)``: the path as given, then its relaxed versions.
 
-    ``relax_sigma`` > 0: smoothed by that much with a :data:`RELAX_DEVIATION` times looser
-    deviation bound; else ``fallback_deviation`` (m) > the bound: the same path with that bound.
+    ``relax_sigma`` > 0: smoothed by that much, with each of :func:`relaxations`' looser
+    bounds in turn; else ``fallback_deviation`` (m) > the bound: the same path with that bound.
     """
     yield path, limits, ''
     if relax_sigma > 0:
-        looser, note = relaxation(limits, relax_sigma)
-        yield smooth_path(path, relax_sigma), looser, note
+        smoother = smooth_path(path, relax_sigma)
+        for looser, note in relaxations(limits, relax_sigma):
+            yield smoother, looser, note
     elif fallback_deviation > limits.max_deviation:
         looser = replace(limits, max_deviation=fallback_deviation)
         yield path, looser, f'max_deviation {1e3 * looser.max_deviation:.0f} mm'
@@ -137,7 +149,7 @@ def _retime_one(path, limits, budget=0.0, relax_sigma=0.0, fallback_deviation=0.
     """
     Return an :class:`Outcome` for one path (runs in a worker, or in-process).
 
-    A path the retimer refuses is tried once more (see :func:`_relaxations`). ``budget`` > 0
+    A path the retimer refuses is tried again relaxed (see :func:`_relaxations`). ``budget`` > 0
     (s) bounds the whole attempt with SIGALRM, which only works in a process's main thread:
     callers in other threads pass 0.
     """
@@ -169,7 +181,7 @@ def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02, relax_sig
     with ``max_deviation`` relaxed to ``fallback_deviation`` metres (a coarsely sampled
     U-turn can make the smoothed path stray a few millimetres more than the default 5 mm), or,
     with ``relax_sigma`` > 0 (m), as the planner's ``relax_retime`` retries it: smoothed by
-    that much with :func:`relaxation`'s looser bound; a path that still fails (too short,
+    that much with :func:`relaxations`' looser bounds; a path that still fails (too short,
     degenerate) is skipped. ``trajectories`` lists the
     retimed ones in input order, ``skipped`` counts the others. ``workers`` <= 1: in this
     process.
@@ -269,5 +281,5 @@ def shutdown(terminate=False):
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-__all__ = ['Outcome', 'auto_workers', 'relaxation', 'retime_all', 'retime_many', 'warm_up',
+__all__ = ['Outcome', 'auto_workers', 'relaxations', 'retime_all', 'retime_many', 'warm_up',
            'shutdown']

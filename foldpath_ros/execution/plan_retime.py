@@ -8,7 +8,8 @@ predicting the same stroke: its mean distance to the other, in either direction,
 same way), so the retimer never spends time on it and the gun never paints a stroke twice.
 :func:`order_and_retime` orders the survivors for execution once, retimes each one in its
 execution direction (``foldpath_ros.execution.parallel.retime_many``: a per-path and a
-per-plan time budget, one relaxed retry for a path the retimer refuses) and leaves out a path
+per-plan time budget; a path the retimer refuses is retried smoothed, with a twice and then,
+as a last resort, four times looser deviation bound) and leaves out a path
 without a trajectory (the rest keep their order, so nothing is retimed twice). Every
 candidate left out comes back with its query and the reason, for the log, the diagnostics
 and the ``replan`` answer.
@@ -19,7 +20,7 @@ import time
 from foldpath_ros.data.sampling import arc_length, resample_path
 from foldpath_ros.execution.limits import MAX_DIRECTION_STEP
 from foldpath_ros.execution.ordering import order_paths
-from foldpath_ros.execution.parallel import Outcome, relax_smoothing, relaxation, retime_many
+from foldpath_ros.execution.parallel import Outcome, relax_smoothing, relaxations, retime_many
 from foldpath_ros.execution.path_filter import smooth_path
 from foldpath_ros.execution.surface_snap import neighbour_pairs
 import numpy as np
@@ -242,7 +243,7 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
     split = []
     limits = settings.limits
     relax = relax_smoothing(settings.path_smoothing) if settings.relax_retime else 0.0
-    looser, note = relaxation(limits, relax)
+    steps = relaxations(limits, relax) if relax > 0 else []
     budget = settings.retime_plan_budget
     over = f'not retimed within {budget:g} s (retime_plan_budget)'
     spares = {index: list(others) for index, others in (alternates or {}).items()}
@@ -276,16 +277,23 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
                  for index, flip in missing]
         for key, outcome in zip(missing, run(paths, limits)):
             retimed[key] = outcome
+        # a path cut for time is not retried
         retry = [key for key in missing if retimed[key].trajectory is None
                  and 'budget)' not in retimed[key].reason]
-        if relax > 0 and retry:  # a path cut for time is not retried
-            smoother = [smooth_path(retimed[key].path, relax) for key in retry]
-            for key, outcome in zip(retry, run(smoother, looser)):
+        smoother = {key: smooth_path(retimed[key].path, relax) for key in retry} if steps else {}
+        for looser, note in steps:  # each looser bound for the paths the last one refused
+            if not retry:
+                break
+            again = []
+            for key, outcome in zip(retry, run([smoother[key] for key in retry], looser)):
                 if outcome.trajectory is not None:
                     outcome.relaxed = note
                     retimed[key] = outcome
-                else:
-                    retimed[key].reason += f'; relaxed ({note}): {outcome.reason}'
+                    continue
+                retimed[key].reason += f'; relaxed ({note}): {outcome.reason}'
+                if 'budget)' not in outcome.reason:
+                    again.append(key)
+            retry = again
         failed = [key for key in missing if retimed[key].trajectory is None]
         sequence = [key for key in sequence if key not in failed]
         clock = time.perf_counter()

@@ -29,10 +29,10 @@ For each category of the data set, for the samples of a split (``test`` by defau
   ``RetimeLimits()`` (the planner's limits, sampled at 4 ms rather than its 10 ms) unless
   ``retime_limits`` says otherwise, the predictions smoothed by the retimer at least as the
   planner smooths them (``position_smoothing``, the passes' millimetre wobble; the expert's
-  exact rasters as they are) (a refused prediction is retried once as the planner's
+  exact rasters as they are) (a refused prediction is retried as the planner's
   ``relax_retime`` retries it, smoothed by
-  :func:`foldpath_ros.execution.parallel.relax_smoothing` with a twice looser deviation
-  bound; the expert's paths once with a 2 cm bound; both
+  :func:`foldpath_ros.execution.parallel.relax_smoothing` with a twice, then four times looser
+  deviation bound; the expert's paths once with a 2 cm bound; both
   by :func:`foldpath_ros.execution.retime_all`; predicted paths that still cannot be retimed
   paint nothing and are counted as ``retime_skipped``) and simulated on the part's mesh;
   coverage % and thickness CV averaged over samples.

@@ -107,8 +107,8 @@ class PlannerSettings:
         4.0, 'Longest retiming of one plan (s; 0: no limit); paths not done by then are cut '
         'and reported', 0.0, 3600.0)
     relax_retime: bool = setting(
-        True, 'Retry a path the retimer refuses once, smoothed more and with a twice looser '
-        'deviation bound, before dropping it')
+        True, 'Retry a path the retimer refuses smoothed more, with a twice and then (last '
+        'resort) four times looser deviation bound, before dropping it')
     max_cloud_extent: float = setting(
         1e4, 'Clouds whose points lie farther than this from their centroid are refused (m)',
         positive=True)
