@@ -516,7 +516,8 @@ def test_a_raster_the_relaxed_retry_refuses_gets_a_last_resort():
     # (384 poses, as the coverage scoring hands it to the retimer; test/fixtures/README.md).
     # Its U-turns are sampled a few centimetres apart: smoothed 3 cm, the fits still stray
     # 18-25 mm from it, over the relaxed retry's 10 mm, and refused, its panel (a fifth of the
-    # part) went unpainted. The last resort, four times the 5 mm bound, retimes it.
+    # part) went unpainted. The last resort, four times the 5 mm bound, retimes it. (Run
+    # backwards it retimes as it comes; retime_many does not turn paths round.)
     from pathlib import Path
 
     from foldpath_ros.execution import retime_many
@@ -549,3 +550,22 @@ def test_a_raster_the_relaxed_retry_refuses_gets_a_last_resort():
     assert outcome.trajectory.path_length > 17.0
     assert outcome.trajectory.duration < 2.5 * outcome.trajectory.path_length / last.spray_speed
     assert np.mean(outcome.trajectory.spraying) > 0.5
+
+
+def test_retime_all_can_try_a_refused_path_the_other_way_round():
+    # A real network raster (test/fixtures/README.md) whose fits break the deviation and jerk
+    # limits run as predicted and pass run backwards; the coverage scoring turns a refused
+    # path round as the planner does.
+    from pathlib import Path
+
+    from foldpath_ros.execution import retime_all
+
+    path = np.load(Path(__file__).parent / 'fixtures' / 'shelves_raster_one_way.npy')
+    limits = RetimeLimits(position_smoothing=0.0025)
+    trajectories, skipped = retime_all([path], limits, fallback_deviation=0.0)
+    assert skipped == 1 and not trajectories
+    (trajectory,), skipped = retime_all([path], limits, fallback_deviation=0.0, reverse=True)
+    assert skipped == 0
+    assert_within_limits(trajectory, limits)
+    np.testing.assert_allclose(trajectory.positions[0], path[-1, :3], atol=0.02)
+    np.testing.assert_allclose(trajectory.positions[-1], path[0, :3], atol=0.02)

@@ -561,22 +561,53 @@ def test_a_path_whose_spray_direction_flips_is_split_not_dropped():
     assert result.transit == pytest.approx(expected)
 
 
-def test_the_planner_retimes_a_raster_with_its_last_resort_and_says_so():
-    """A raster both the as-is and the relaxed retime refuse is kept, relaxed 4x, reported."""
+def _fixture(name):
     from pathlib import Path
 
+    return np.load(Path(__file__).parent / 'fixtures' / f'{name}.npy')
+
+
+def test_a_path_refused_one_way_is_turned_round_in_its_place():
+    """A network raster the retimer refuses as the order runs it retimes the other way round."""
+    from foldpath_ros.execution import retime_path, RetimeError
     from foldpath_ros.execution.plan_retime import order_and_retime
 
-    # test/fixtures/README.md; test_execution_retime retimes it with the scoring's limits
-    path = np.load(Path(__file__).parent / 'fixtures' / 'shelves_raster_last_resort.npy')
-    # home at its start, so the path is executed in the direction it was predicted
-    settings = PlannerSettings().replace(home=tuple(path[0, :3]))
+    path = _fixture('shelves_raster_one_way')  # test/fixtures/README.md
+    # home at its start, so the order runs it the way it was predicted; no relaxed retry
+    settings = PlannerSettings().replace(home=tuple(path[0, :3]), relax_retime=False,
+                                         retime_plan_budget=0.0, retime_path_budget=0.0)
+    with pytest.raises(RetimeError):
+        retime_path(path, settings.limits)
     result = order_and_retime([path], [0], settings, workers=1)
-    assert not result.dropped
+    assert not result.dropped and not result.relaxed
+    assert result.flipped.tolist() == [True] and result.indices.tolist() == [0]
+    np.testing.assert_array_equal(result.paths[0], path[::-1])
     (trajectory,) = result.trajectories
-    assert trajectory is not None and trajectory.path_length > 17.0
+    np.testing.assert_allclose(trajectory.positions[0], path[-1, :3], atol=0.02)
+    assert trajectory.path_length > 8.0
+
+
+def test_a_path_refused_both_ways_is_relaxed_and_the_last_resort_comes_last():
+    """Refused as it comes either way round: relaxed in the order's direction, reported."""
+    from foldpath_ros.execution.plan_retime import order_and_retime
+
+    # The last-resort raster (test/fixtures/README.md) and its mirror image through the plane
+    # across its end, joined there: run backwards, the path is (to 1 cm) its own mirror image,
+    # so turning it round does not help.
+    raster = _fixture('shelves_raster_last_resort')
+    normal = raster[-1, :3] - raster[-2, :3]
+    normal /= np.linalg.norm(normal)
+    mirrored = raster[::-1].copy()
+    mirrored[:, :3] -= 2 * ((mirrored[:, :3] - raster[-1, :3]) @ normal)[:, None] * normal
+    mirrored[:, 3:] -= 2 * (mirrored[:, 3:] @ normal)[:, None] * normal
+    path = np.concatenate([raster, mirrored[1:]])
+    settings = PlannerSettings().replace(home=tuple(path[0, :3]), retime_plan_budget=0.0,
+                                         retime_path_budget=0.0)
+    strict = order_and_retime([path], [0], settings.replace(relax_retime=False), workers=1)
+    ((dropped, reason),) = strict.dropped
+    assert dropped == 0 and '; the other way round: no trajectory within the limits' in reason
+    result = order_and_retime([path], [0], settings, workers=1)
+    assert not result.dropped and result.flipped.tolist() == [False]
     ((query, note),) = result.relaxed
     assert query == 0 and note.endswith('max_deviation 20 mm, last resort')
-    without = order_and_retime([path], [0], settings.replace(relax_retime=False), workers=1)
-    ((dropped, reason),) = without.dropped
-    assert dropped == 0 and 'no trajectory within the limits' in reason and not without.relaxed
+    assert result.trajectories[0].path_length > 34.0

@@ -173,7 +173,8 @@ def _retime_one(path, limits, budget=0.0, relax_sigma=0.0, fallback_deviation=0.
     return Outcome(None, '; '.join(reasons), path)
 
 
-def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02, relax_sigma=0.0):
+def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02, relax_sigma=0.0,
+               reverse=False):
     """
     Retime ``paths`` (each ``(K, 6)`` metres); return ``(trajectories, skipped)``.
 
@@ -182,12 +183,27 @@ def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02, relax_sig
     U-turn can make the smoothed path stray a few millimetres more than the default 5 mm), or,
     with ``relax_sigma`` > 0 (m), as the planner's ``relax_retime`` retries it: smoothed by
     that much with :func:`relaxations`' looser bounds; a path that still fails (too short,
-    degenerate) is skipped. ``trajectories`` lists the
-    retimed ones in input order, ``skipped`` counts the others. ``workers`` <= 1: in this
-    process.
+    degenerate) is skipped. With ``reverse``, a path refused as it comes is first tried as it
+    comes the other way round, and only then relaxed in its own direction, in the order the
+    planner's ``order_and_retime`` tries them. ``trajectories`` lists the retimed ones in
+    input order, ``skipped`` counts the others. ``workers`` <= 1: in this process.
     """
-    outcomes = retime_many(paths, limits or RetimeLimits(), workers, relax_sigma=relax_sigma,
-                           fallback_deviation=fallback_deviation)
+    limits = limits or RetimeLimits()
+    if not reverse:
+        outcomes = retime_many(paths, limits, workers, relax_sigma=relax_sigma,
+                               fallback_deviation=fallback_deviation)
+    else:
+        outcomes = retime_many(paths, limits, workers)
+        refused = [i for i, outcome in enumerate(outcomes) if outcome.trajectory is None]
+        turned = [np.asarray(paths[i])[::-1].copy() for i in refused]
+        for i, outcome in zip(refused, retime_many(turned, limits, workers)):
+            outcomes[i] = outcome
+        refused = [i for i in refused if outcomes[i].trajectory is None]
+        # (the relaxed retries begin with the path as it comes again: a few refused paths)
+        relaxed = retime_many([paths[i] for i in refused], limits, workers,
+                              relax_sigma=relax_sigma, fallback_deviation=fallback_deviation)
+        for i, outcome in zip(refused, relaxed):
+            outcomes[i] = outcome
     trajectories = [outcome.trajectory for outcome in outcomes if outcome.trajectory is not None]
     return trajectories, len(outcomes) - len(trajectories)
 

@@ -32,7 +32,7 @@ For each category of the data set, for the samples of a split (``test`` by defau
   exact rasters as they are) (a refused prediction is retried as the planner's
   ``relax_retime`` retries it, smoothed by
   :func:`foldpath_ros.execution.parallel.relax_smoothing` with a twice, then four times looser
-  deviation bound; the expert's paths once with a 2 cm bound; both
+  deviation bound, then the other way round; the expert's paths once with a 2 cm bound; both
   by :func:`foldpath_ros.execution.retime_all`; predicted paths that still cannot be retimed
   paint nothing and are counted as ``retime_skipped``) and simulated on the part's mesh;
   coverage % and thickness CV averaged over samples.
@@ -327,10 +327,10 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         if do_coverage:
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
             reference_traj, _ = retime_all(sample.paths, options.retime_limits)
-            # a refused path retried as the planner retries it (relax_retime)
+            # a refused path retried as the planner retries it (relax_retime, then reversed)
             predicted_traj, skipped = retime_all(
                 published, options.prediction_limits,
-                relax_sigma=relax_smoothing(options.path_smoothing))
+                relax_sigma=relax_smoothing(options.path_smoothing), reverse=True)
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
