@@ -587,27 +587,18 @@ def test_a_path_refused_one_way_is_turned_round_in_its_place():
     assert trajectory.path_length > 8.0
 
 
-def test_a_path_refused_both_ways_is_relaxed_and_the_last_resort_comes_last():
-    """Refused as it comes either way round: relaxed in the order's direction, reported."""
+def test_the_relaxed_retries_come_before_turning_a_path_round():
+    """A raster refused as it comes takes the last resort in its direction; unrelaxed, turned."""
     from foldpath_ros.execution.plan_retime import order_and_retime
 
-    # The last-resort raster (test/fixtures/README.md) and its mirror image through the plane
-    # across its end, joined there: run backwards, the path is (to 1 cm) its own mirror image,
-    # so turning it round does not help.
-    raster = _fixture('shelves_raster_last_resort')
-    normal = raster[-1, :3] - raster[-2, :3]
-    normal /= np.linalg.norm(normal)
-    mirrored = raster[::-1].copy()
-    mirrored[:, :3] -= 2 * ((mirrored[:, :3] - raster[-1, :3]) @ normal)[:, None] * normal
-    mirrored[:, 3:] -= 2 * (mirrored[:, 3:] @ normal)[:, None] * normal
-    path = np.concatenate([raster, mirrored[1:]])
+    path = _fixture('shelves_raster_last_resort')  # test/fixtures/README.md
     settings = PlannerSettings().replace(home=tuple(path[0, :3]), retime_plan_budget=0.0,
                                          retime_path_budget=0.0)
-    strict = order_and_retime([path], [0], settings.replace(relax_retime=False), workers=1)
-    ((dropped, reason),) = strict.dropped
-    assert dropped == 0 and '; the other way round: no trajectory within the limits' in reason
     result = order_and_retime([path], [0], settings, workers=1)
     assert not result.dropped and result.flipped.tolist() == [False]
     ((query, note),) = result.relaxed
     assert query == 0 and note.endswith('max_deviation 20 mm, last resort')
-    assert result.trajectories[0].path_length > 34.0
+    assert result.trajectories[0].path_length > 17.0
+    strict = order_and_retime([path], [0], settings.replace(relax_retime=False), workers=1)
+    assert not strict.dropped and not strict.relaxed and strict.flipped.tolist() == [True]
+    np.testing.assert_allclose(strict.trajectories[0].positions[0], path[-1, :3], atol=0.02)

@@ -183,26 +183,20 @@ def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02, relax_sig
     U-turn can make the smoothed path stray a few millimetres more than the default 5 mm), or,
     with ``relax_sigma`` > 0 (m), as the planner's ``relax_retime`` retries it: smoothed by
     that much with :func:`relaxations`' looser bounds; a path that still fails (too short,
-    degenerate) is skipped. With ``reverse``, a path refused as it comes is first tried as it
-    comes the other way round, and only then relaxed in its own direction, in the order the
-    planner's ``order_and_retime`` tries them. ``trajectories`` lists the retimed ones in
-    input order, ``skipped`` counts the others. ``workers`` <= 1: in this process.
+    degenerate) is skipped; with ``reverse``, after the same tries the other way round, as
+    the planner's ``order_and_retime`` turns a refused path round. ``trajectories`` lists the
+    retimed ones in input order, ``skipped`` counts the others. ``workers`` <= 1: in this
+    process.
     """
     limits = limits or RetimeLimits()
-    if not reverse:
-        outcomes = retime_many(paths, limits, workers, relax_sigma=relax_sigma,
-                               fallback_deviation=fallback_deviation)
-    else:
-        outcomes = retime_many(paths, limits, workers)
-        refused = [i for i, outcome in enumerate(outcomes) if outcome.trajectory is None]
-        turned = [np.asarray(paths[i])[::-1].copy() for i in refused]
-        for i, outcome in zip(refused, retime_many(turned, limits, workers)):
-            outcomes[i] = outcome
-        refused = [i for i in refused if outcomes[i].trajectory is None]
-        # (the relaxed retries begin with the path as it comes again: a few refused paths)
-        relaxed = retime_many([paths[i] for i in refused], limits, workers,
-                              relax_sigma=relax_sigma, fallback_deviation=fallback_deviation)
-        for i, outcome in zip(refused, relaxed):
+    outcomes = retime_many(paths, limits, workers, relax_sigma=relax_sigma,
+                           fallback_deviation=fallback_deviation)
+    refused = [i for i, outcome in enumerate(outcomes) if outcome.trajectory is None]
+    if reverse and refused:
+        turned = retime_many([np.asarray(paths[i])[::-1].copy() for i in refused], limits,
+                             workers, relax_sigma=relax_sigma,
+                             fallback_deviation=fallback_deviation)
+        for i, outcome in zip(refused, turned):
             outcomes[i] = outcome
     trajectories = [outcome.trajectory for outcome in outcomes if outcome.trajectory is not None]
     return trajectories, len(outcomes) - len(trajectories)

@@ -8,10 +8,10 @@ predicting the same stroke: its mean distance to the other, in either direction,
 same way), so the retimer never spends time on it and the gun never paints a stroke twice.
 :func:`order_and_retime` orders the survivors for execution once, retimes each one in its
 execution direction (``foldpath_ros.execution.parallel.retime_many``: a per-path and a
-per-plan time budget; a path the retimer refuses is retried the other way round, in its
-place in the order, then smoothed, with a twice and then, as a last resort, four times looser
-deviation bound) and leaves out a path without a trajectory (the rest keep their order, so
-nothing is retimed twice). Every
+per-plan time budget; a path the retimer refuses is retried smoothed, with a twice and then,
+as a last resort, four times looser deviation bound, and then all of it again the other way
+round, in its place in the order) and leaves out a path without a trajectory (the rest keep
+their order, so nothing is retimed twice). Every
 candidate left out comes back with its query and the reason, for the log, the diagnostics
 and the ``replan`` answer.
 """
@@ -235,9 +235,12 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
     when ``alternates[i]`` lists duplicates of a dropped ``i`` (most confident first), the
     first one is inserted where it adds the least transit, so a stroke is lost only when none
     of its predictions retimes. Each round retimes every new path as it is, then, with what
-    is left of the budget, each refused one the other way round in its place (its geometry
-    unchanged; the retimer's fits differ with the direction a path runs), then, still refused
-    in the order's direction, relaxed (``relax_retime``). The retiming budgets
+    is left of the budget, the refused ones relaxed (``relax_retime``); a path still refused
+    is turned round in its place (the retimer's fits differ with the direction a path runs;
+    only its transits change) and tried the same ways again before it is left out. The
+    relaxed retries come first: on the ninth shelves model's refused rasters the smoothed one
+    painted more than the other way round as it came, which the local speed caps slowed to a
+    crawl. The retiming budgets
     of ``settings`` bound the whole call: paths still unretimed when the plan budget runs out
     are cut.
     """
@@ -252,6 +255,7 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
     spares = {index: list(others) for index, others in (alternates or {}).items()}
     promoted = []
     retimed, dropped = {}, {}
+    turned = {}  # candidate index -> why it was refused the way the order first ran it
     started = time.monotonic()
 
     def run(paths, run_limits):
@@ -280,20 +284,9 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
                  for index, flip in missing]
         for key, outcome in zip(missing, run(paths, limits)):
             retimed[key] = outcome
-        # a path cut for time is not retried; one that flips its spray direction is split below
+        # a path cut for time is not retried
         retry = [key for key in missing if retimed[key].trajectory is None
                  and 'budget)' not in retimed[key].reason]
-        turn = [key for key in retry if retimed[key].reason != 'cancelled'
-                and 'spray direction turns' not in retimed[key].reason]
-        turned = [candidates[index] if flip else candidates[index][::-1].copy()
-                  for index, flip in turn]
-        for key, outcome in zip(turn, run(turned, limits) if turn else []):
-            if outcome.trajectory is not None:
-                retimed[(key[0], not key[1])] = outcome
-                sequence[sequence.index(key)] = (key[0], not key[1])
-            else:
-                retimed[key].reason += f'; the other way round: {outcome.reason}'
-        retry = [key for key in retry if key in sequence and 'budget)' not in retimed[key].reason]
         smoother = {key: smooth_path(retimed[key].path, relax) for key in retry} if steps else {}
         for looser, note in steps:  # each looser bound for the paths the last one refused
             if not retry:
@@ -308,8 +301,20 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
                 if 'budget)' not in outcome.reason:
                     again.append(key)
             retry = again
-        failed = [key for key in missing if key in sequence and retimed[key].trajectory is None]
-        sequence = [key for key in sequence if key not in failed]
+        failed = [key for key in missing if retimed[key].trajectory is None]
+        # refused for its geometry (not cut for time, not a flip to split): the other way round
+        turn = {key for key in failed if key[0] not in turned
+                and retimed[key].reason != 'cancelled' and 'budget)' not in retimed[key].reason
+                and 'spray direction turns' not in retimed[key].reason}
+        for key in turn:
+            turned[key[0]] = retimed[key].reason
+        failed = [key for key in failed if key not in turn]
+        sequence = [(index, not flip) if (index, flip) in turn else (index, flip)
+                    for index, flip in sequence if (index, flip) not in failed]
+        for key in failed:
+            if key[0] in turned:  # both ways refused: both reasons
+                retimed[key].reason = (f'{turned[key[0]]}; the other way round: '
+                                       f'{retimed[key].reason}')
         clock = time.perf_counter()
         for key in failed:
             pieces = []
