@@ -570,21 +570,56 @@ def _fixture(name):
 def test_a_path_refused_one_way_is_turned_round_in_its_place():
     """A network raster the retimer refuses as the order runs it retimes the other way round."""
     from foldpath_ros.execution import retime_path, RetimeError
+    from foldpath_ros.execution.ordering import order_paths
     from foldpath_ros.execution.plan_retime import order_and_retime
 
     path = _fixture('shelves_raster_one_way')  # test/fixtures/README.md
-    # home at its start, so the order runs it the way it was predicted; no relaxed retry
+    # home at its start, so the order runs it the way it was predicted, then a short stroke
+    # beyond its end; no relaxed retry
+    stroke = _stroke(count=40)
+    stroke[:, :3] += path[-1, :3] + np.array([0.0, 0.0, -0.3]) - stroke[0, :3]
     settings = PlannerSettings().replace(home=tuple(path[0, :3]), relax_retime=False,
                                          retime_plan_budget=0.0, retime_path_budget=0.0)
     with pytest.raises(RetimeError):
         retime_path(path, settings.limits)
-    result = order_and_retime([path], [0], settings, workers=1)
-    assert not result.dropped and not result.relaxed
-    assert result.flipped.tolist() == [True] and result.indices.tolist() == [0]
-    np.testing.assert_array_equal(result.paths[0], path[::-1])
-    (trajectory,) = result.trajectories
-    np.testing.assert_allclose(trajectory.positions[0], path[-1, :3], atol=0.02)
-    assert trajectory.path_length > 8.0
+    order = order_paths([path, stroke], home=settings.home)
+    planned = [(int(i), bool(flip)) for i, flip in zip(order.indices, order.reversed)]
+    assert (0, False) in planned  # the order runs the raster as predicted
+    result = order_and_retime([path, stroke], [0, 1], settings, workers=1)
+    assert not result.dropped and result.relaxed == [(0, 'the other way round')]
+    # the raster turned round in its place; the stroke as the order had it
+    assert list(zip(result.indices.tolist(), result.flipped.tolist())) == [
+        (i, not flip) if i == 0 else (i, flip) for i, flip in planned]
+    np.testing.assert_array_equal(result.paths[planned.index((0, False))], path[::-1])
+    assert all(trajectory is not None for trajectory in result.trajectories)
+    ends = [np.asarray(settings.home)] + [piece[-1, :3] for piece in result.paths[:-1]]
+    expected = sum(np.linalg.norm(piece[0, :3] - end) for piece, end in zip(result.paths, ends))
+    assert result.transit == pytest.approx(expected)
+
+
+def test_a_path_refused_both_ways_is_dropped_with_both_reasons_and_its_spare_tried():
+    """Refused as it comes either way round: dropped with both reasons, its duplicate tried."""
+    from foldpath_ros.execution.plan_retime import order_and_retime
+
+    # The last-resort raster (test/fixtures/README.md) and its mirror image through the plane
+    # across its end, joined there: run backwards, the path is (to 1 cm) its own mirror image,
+    # so turning it round does not help.
+    raster = _fixture('shelves_raster_last_resort')
+    normal = raster[-1, :3] - raster[-2, :3]
+    normal /= np.linalg.norm(normal)
+    mirrored = raster[::-1].copy()
+    mirrored[:, :3] -= 2 * ((mirrored[:, :3] - raster[-1, :3]) @ normal)[:, None] * normal
+    mirrored[:, 3:] -= 2 * (mirrored[:, 3:] @ normal)[:, None] * normal
+    path = np.concatenate([raster, mirrored[1:]])
+    spare = _stroke(count=40)
+    settings = PlannerSettings().replace(home=tuple(path[0, :3]), relax_retime=False,
+                                         retime_plan_budget=0.0, retime_path_budget=0.0)
+    result = order_and_retime([path, spare], [0], settings, workers=1, alternates={0: [1]})
+    ((dropped, reason),) = result.dropped
+    assert dropped == 0 and reason.startswith('no trajectory within the limits')
+    assert '; the other way round: no trajectory within the limits' in reason
+    assert result.promoted == [1] and result.indices.tolist() == [1]
+    assert result.trajectories[0] is not None and not result.relaxed
 
 
 def test_the_relaxed_retries_come_before_turning_a_path_round():
@@ -600,5 +635,6 @@ def test_the_relaxed_retries_come_before_turning_a_path_round():
     assert query == 0 and note.endswith('max_deviation 20 mm, last resort')
     assert result.trajectories[0].path_length > 17.0
     strict = order_and_retime([path], [0], settings.replace(relax_retime=False), workers=1)
-    assert not strict.dropped and not strict.relaxed and strict.flipped.tolist() == [True]
+    assert not strict.dropped and strict.flipped.tolist() == [True]
+    assert strict.relaxed == [(0, 'the other way round')]
     np.testing.assert_allclose(strict.trajectories[0].positions[0], path[-1, :3], atol=0.02)

@@ -13,7 +13,8 @@ The stages, in the order the planner runs them:
 - :mod:`.parallel`: many paths across worker processes (:func:`retime_many`, with budgets
   and relaxed retries; :func:`retime_all`, the simple offline form).
 - :mod:`.plan_retime`: a plan's candidates to ordered, retimed paths in bounded time
-  (duplicate suppression, splitting at direction flips, relaxed retries).
+  (duplicate suppression, splitting at direction flips, relaxed retries, a refused path
+  turned round).
 """
 from foldpath_ros.execution.limits import RetimeError, RetimeLimits, Trajectory
 from foldpath_ros.execution.ordering import estimate_cell_time, ExecutionOrder, order_paths

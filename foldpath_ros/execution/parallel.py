@@ -191,7 +191,9 @@ def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02, relax_sig
     limits = limits or RetimeLimits()
     outcomes = retime_many(paths, limits, workers, relax_sigma=relax_sigma,
                            fallback_deviation=fallback_deviation)
-    refused = [i for i, outcome in enumerate(outcomes) if outcome.trajectory is None]
+    # (a path whose spray direction turns over fails either way round)
+    refused = [i for i, outcome in enumerate(outcomes) if outcome.trajectory is None
+               and 'spray direction turns' not in outcome.reason]
     if reverse and refused:
         turned = retime_many([np.asarray(paths[i])[::-1].copy() for i in refused], limits,
                              workers, relax_sigma=relax_sigma,
@@ -211,9 +213,10 @@ def retime_many(paths, limits, workers=1, path_budget=0.0, plan_budget=0.0, rela
     a budget even ``workers`` = 1 retimes in one (spawned once, shared). ``plan_budget`` (s, 0:
     none) cuts the paths not finished when it runs out (a running one keeps its worker busy
     until its own budget ends). ``relax_sigma`` (m, 0: never) retries a refused path smoothed
-    by that much with a looser deviation bound; without it, ``fallback_deviation`` (m, 0: never)
-    retries it with that deviation bound. ``cancelled()`` returning True stops waiting (the
-    unfinished paths come back with reason 'cancelled').
+    by that much with each of :func:`relaxations`' looser deviation bounds in turn; without
+    it, ``fallback_deviation`` (m, 0: never) retries it with that deviation bound.
+    ``cancelled()`` returning True stops waiting (the unfinished paths come back with reason
+    'cancelled').
     """
     paths = [np.asarray(path, dtype=np.float64) for path in paths]
     started = time.monotonic()

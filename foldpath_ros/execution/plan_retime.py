@@ -11,7 +11,7 @@ execution direction (``foldpath_ros.execution.parallel.retime_many``: a per-path
 per-plan time budget; a path the retimer refuses is retried smoothed, with a twice and then,
 as a last resort, four times looser deviation bound, and then all of it again the other way
 round, in its place in the order) and leaves out a path without a trajectory (the rest keep
-their order, so nothing is retimed twice). Every
+their order, so no path that retimed is retimed again). Every
 candidate left out comes back with its query and the reason, for the log, the diagnostics
 and the ``replan`` answer.
 """
@@ -60,7 +60,7 @@ class Retimed:
     order_ms: float
     # (candidate index, reason) of every candidate left out after retiming was tried.
     dropped: list = field(default_factory=list)
-    # (candidate index, what was relaxed) of executed paths retimed only once relaxed.
+    # (candidate index, how) of executed paths retimed only once relaxed or turned round.
     relaxed: list = field(default_factory=list)
     # Duplicates tried in place of a stroke whose first prediction did not retime.
     promoted: list = field(default_factory=list)
@@ -226,18 +226,30 @@ def _insert(sequence, candidates, index, home):
     sequence.insert(best[1], (int(index), bool(best[2])))
 
 
+def _retryable(reason):
+    """Whether a refused path may be tried again: not cut by a time budget, not cancelled."""
+    return 'budget)' not in reason and 'cancelled' not in reason
+
+
+def _note(relaxed, turned):
+    """Say how a path was retimed unlike the order planned it: relaxed, turned round, both."""
+    return '; '.join(part for part in ('the other way round' if turned else '', relaxed) if part)
+
+
 def order_and_retime(candidates, live, settings, workers, cancelled=None, alternates=None):
     """
     Order ``candidates[i]`` for ``i`` in ``live`` and retime them; return :class:`Retimed`.
 
     The order (``ordering.order_paths``) is computed once; a path without a trajectory
-    leaves it (the others keep their place and direction, so nothing is retimed twice), and
+    leaves it (the others keep their place and direction, so no path that retimed is
+    retimed again), and
     when ``alternates[i]`` lists duplicates of a dropped ``i`` (most confident first), the
     first one is inserted where it adds the least transit, so a stroke is lost only when none
     of its predictions retimes. Each round retimes every new path as it is, then, with what
     is left of the budget, the refused ones relaxed (``relax_retime``); a path still refused
     is turned round in its place (the retimer's fits differ with the direction a path runs;
-    only its transits change) and tried the same ways again before it is left out. The
+    only its transits change; ``relaxed`` then says "the other way round") and tried the same
+    ways again before it is left out. The
     relaxed retries come first: on the ninth shelves model's refused rasters the smoothed one
     painted more than the other way round as it came, which the local speed caps slowed to a
     crawl. The retiming budgets
@@ -284,11 +296,13 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
                  for index, flip in missing]
         for key, outcome in zip(missing, run(paths, limits)):
             retimed[key] = outcome
-        # a path cut for time is not retried
+        # a path cut for time (or cancelled) is not retried
         retry = [key for key in missing if retimed[key].trajectory is None
-                 and 'budget)' not in retimed[key].reason]
+                 and _retryable(retimed[key].reason)]
         smoother = {key: smooth_path(retimed[key].path, relax) for key in retry} if steps else {}
-        for looser, note in steps:  # each looser bound for the paths the last one refused
+        # each of relaxations()' looser bounds for the paths the last one refused (the chain
+        # parallel._relaxations tries one path at a time, here in batches)
+        for looser, note in steps:
             if not retry:
                 break
             again = []
@@ -298,14 +312,15 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
                     retimed[key] = outcome
                     continue
                 retimed[key].reason += f'; relaxed ({note}): {outcome.reason}'
-                if 'budget)' not in outcome.reason:
+                if _retryable(outcome.reason):
                     again.append(key)
             retry = again
         failed = [key for key in missing if retimed[key].trajectory is None]
         # refused for its geometry (not cut for time, not a flip to split): the other way round
-        turn = {key for key in failed if key[0] not in turned
-                and retimed[key].reason != 'cancelled' and 'budget)' not in retimed[key].reason
-                and 'spray direction turns' not in retimed[key].reason}
+        spent = budget > 0 and time.monotonic() - started >= budget
+        turn = set() if spent else {
+            key for key in failed if key[0] not in turned and _retryable(retimed[key].reason)
+            and 'spray direction turns' not in retimed[key].reason}
         for key in turn:
             turned[key[0]] = retimed[key].reason
         failed = [key for key in failed if key not in turn]
@@ -347,6 +362,6 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
         trajectories=[outcome.trajectory for outcome in chosen],
         transit=_transit(paths, settings.home), order_ms=order_ms,
         dropped=sorted(dropped.items()),
-        relaxed=[(origins.get(key[0], key[0]), retimed[key].relaxed) for key in sequence
-                 if retimed[key].relaxed],
+        relaxed=[(origins.get(key[0], key[0]), _note(retimed[key].relaxed, key[0] in turned))
+                 for key in sequence if retimed[key].relaxed or key[0] in turned],
         promoted=promoted)

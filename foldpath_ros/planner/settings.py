@@ -101,8 +101,8 @@ class PlannerSettings:
         'duplicate_distance of a more confident one (spraying within 30 degrees of it) are '
         'dropped as duplicates: two rasters of one face (1: off)', 0.0, 1.0)
     retime_path_budget: float = setting(
-        2.0, 'Longest retiming of one path (s; 0: no limit); a path over it is cut and '
-        'reported', 0.0, 600.0)
+        2.0, 'Longest retiming of one try at a path (s; as it comes, each relaxed retry, each '
+        'way round; 0: no limit); a path over it is cut and reported', 0.0, 600.0)
     retime_plan_budget: float = setting(
         4.0, 'Longest retiming of one plan (s; 0: no limit); paths not done by then are cut '
         'and reported', 0.0, 3600.0)
