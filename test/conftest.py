@@ -23,6 +23,16 @@ from checkpoints import tiny_checkpoint  # noqa: E402, F401, I100
 import pytest  # noqa: E402, I100
 
 
+@pytest.fixture(scope='session')
+def saved_path():
+    """Return ``load(name)``: the saved network path ``test/fixtures/NAME.npy`` ((T, 6), m)."""
+    from pathlib import Path
+
+    import numpy as np
+
+    return lambda name: np.load(Path(__file__).parent / 'fixtures' / f'{name}.npy')
+
+
 @pytest.fixture(scope='module')
 def part_points():
     """Return a procedural cuboid's surface sample (3000, 3) in metres (the ROS tests' part)."""

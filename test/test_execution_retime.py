@@ -485,7 +485,7 @@ def test_consecutive_duplicates_are_merged():
     assert two.duration == pytest.approx(one.duration, rel=1e-9)
 
 
-def test_a_kink_the_grid_misses_slows_the_gun_there_only(monkeypatch):
+def test_a_kink_the_grid_misses_slows_the_gun_there_only(monkeypatch, saved_path):
     # A real network path: the shipped shelves model's 19 m outer-back raster of one test part
     # (384 poses, low-pass filtered and surface-snapped as the coverage scoring retimes it;
     # test/fixtures/README.md). One bend near s = 14.6 m is sharper than the arc-length grid
@@ -493,11 +493,9 @@ def test_a_kink_the_grid_misses_slows_the_gun_there_only(monkeypatch):
     # 629 m/s^3). Scaling the limits down for the whole path made it a 25-minute crawl, over
     # MAX_SAMPLES: the raster was dropped and its panel went unpainted. The retry with local
     # speed caps slows the gun around the bends instead.
-    from pathlib import Path
-
     from foldpath_ros.execution import retime
 
-    path = np.load(Path(__file__).parent / 'fixtures' / 'shelves_outer_back_raster.npy')
+    path = saved_path('shelves_outer_back_raster')
     limits = RetimeLimits(position_smoothing=0.0025, max_deviation=0.02)
     trajectory = retime_path(path, limits)
     assert_within_limits(trajectory, limits)
@@ -511,20 +509,18 @@ def test_a_kink_the_grid_misses_slows_the_gun_there_only(monkeypatch):
         retime_path(path, limits)
 
 
-def test_a_raster_the_relaxed_retry_refuses_gets_a_last_resort():
+def test_a_raster_the_relaxed_retry_refuses_gets_a_last_resort(saved_path):
     # A real network path: the shipped shelves model's 18 m outer-back raster of one test part
     # (384 poses, as the coverage scoring hands it to the retimer; test/fixtures/README.md).
     # Its U-turns are sampled a few centimetres apart: smoothed 3 cm, the fits still stray
     # 18-25 mm from it, over the relaxed retry's 10 mm, and refused, its panel (a fifth of the
     # part) went unpainted. The last resort, four times the 5 mm bound, retimes it. (Run
     # backwards it retimes as it comes; retime_many does not turn paths round.)
-    from pathlib import Path
-
     from foldpath_ros.execution import retime_many
     from foldpath_ros.execution.parallel import relax_smoothing, relaxations
     from foldpath_ros.execution.path_filter import smooth_path
 
-    path = np.load(Path(__file__).parent / 'fixtures' / 'shelves_raster_last_resort.npy')
+    path = saved_path('shelves_raster_last_resort')
     limits = RetimeLimits(position_smoothing=0.0025)
     sigma = relax_smoothing(0.015)
     (relaxed, _), (last, last_note) = relaxations(limits, sigma)
@@ -552,15 +548,13 @@ def test_a_raster_the_relaxed_retry_refuses_gets_a_last_resort():
     assert np.mean(outcome.trajectory.spraying) > 0.5
 
 
-def test_retime_all_can_try_a_refused_path_the_other_way_round():
+def test_retime_all_can_try_a_refused_path_the_other_way_round(saved_path):
     # A real network raster (test/fixtures/README.md) whose fits break the deviation and jerk
     # limits run as predicted and pass run backwards; the coverage scoring turns a refused
     # path round as the planner does.
-    from pathlib import Path
-
     from foldpath_ros.execution import retime_all
 
-    path = np.load(Path(__file__).parent / 'fixtures' / 'shelves_raster_one_way.npy')
+    path = saved_path('shelves_raster_one_way')
     limits = RetimeLimits(position_smoothing=0.0025)
     trajectories, skipped = retime_all([path], limits, fallback_deviation=0.0)
     assert skipped == 1 and not trajectories

@@ -561,19 +561,13 @@ def test_a_path_whose_spray_direction_flips_is_split_not_dropped():
     assert result.transit == pytest.approx(expected)
 
 
-def _fixture(name):
-    from pathlib import Path
-
-    return np.load(Path(__file__).parent / 'fixtures' / f'{name}.npy')
-
-
-def test_a_path_refused_one_way_is_turned_round_in_its_place():
+def test_a_path_refused_one_way_is_turned_round_in_its_place(saved_path):
     """A network raster the retimer refuses as the order runs it retimes the other way round."""
     from foldpath_ros.execution import retime_path, RetimeError
     from foldpath_ros.execution.ordering import order_paths
     from foldpath_ros.execution.plan_retime import order_and_retime
 
-    path = _fixture('shelves_raster_one_way')  # test/fixtures/README.md
+    path = saved_path('shelves_raster_one_way')  # test/fixtures/README.md
     # home at its start, so the order runs it the way it was predicted, then a short stroke
     # beyond its end; no relaxed retry
     stroke = _stroke(count=40)
@@ -597,14 +591,14 @@ def test_a_path_refused_one_way_is_turned_round_in_its_place():
     assert result.transit == pytest.approx(expected)
 
 
-def test_a_path_refused_both_ways_is_dropped_with_both_reasons_and_its_spare_tried():
+def test_a_path_refused_both_ways_is_dropped_with_both_reasons_and_its_spare_tried(saved_path):
     """Refused as it comes either way round: dropped with both reasons, its duplicate tried."""
     from foldpath_ros.execution.plan_retime import order_and_retime
 
     # The last-resort raster (test/fixtures/README.md) and its mirror image through the plane
     # across its end, joined there: run backwards, the path is (to 1 cm) its own mirror image,
     # so turning it round does not help.
-    raster = _fixture('shelves_raster_last_resort')
+    raster = saved_path('shelves_raster_last_resort')
     normal = raster[-1, :3] - raster[-2, :3]
     normal /= np.linalg.norm(normal)
     mirrored = raster[::-1].copy()
@@ -622,11 +616,11 @@ def test_a_path_refused_both_ways_is_dropped_with_both_reasons_and_its_spare_tri
     assert result.trajectories[0] is not None and not result.relaxed
 
 
-def test_the_relaxed_retries_come_before_turning_a_path_round():
+def test_the_relaxed_retries_come_before_turning_a_path_round(saved_path):
     """A raster refused as it comes takes the last resort in its direction; unrelaxed, turned."""
     from foldpath_ros.execution.plan_retime import order_and_retime
 
-    path = _fixture('shelves_raster_last_resort')  # test/fixtures/README.md
+    path = saved_path('shelves_raster_last_resort')  # test/fixtures/README.md
     settings = PlannerSettings().replace(home=tuple(path[0, :3]), retime_plan_budget=0.0,
                                          retime_path_budget=0.0)
     result = order_and_retime([path], [0], settings, workers=1)

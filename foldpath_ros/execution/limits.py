@@ -17,8 +17,10 @@ DUPLICATE_DISTANCE = 1e-6
 MIN_PATH_LENGTH = 1e-4
 # Input directions must have a norm within this of 1.
 UNIT_TOLERANCE = 1e-3
-# Consecutive input directions turning more than this (rad) are refused as a flip.
+# Consecutive input directions turning more than this (rad) are refused as a flip, with a
+# reason that contains FLIP_REASON (the planner splits such a path there instead).
 MAX_DIRECTION_STEP = math.radians(135.0)
+FLIP_REASON = 'spray direction turns'
 
 
 class RetimeError(ValueError):
@@ -195,7 +197,7 @@ def validated_poses(path):
     if flips.any():
         row = int(np.flatnonzero(flips)[0]) + 1
         angle = math.degrees(math.acos(max(-1.0, float(cosines[row - 1]))))
-        raise ValueError(f'path row {row}: spray direction turns {angle:.0f} deg from the '
+        raise ValueError(f'path row {row}: {FLIP_REASON} {angle:.0f} deg from the '
                          f'previous pose (more than {math.degrees(MAX_DIRECTION_STEP):.0f})')
     return poses, length
 

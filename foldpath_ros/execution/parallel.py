@@ -27,7 +27,7 @@ import threading
 import time
 
 from foldpath_ros.data.sampling import arc_length
-from foldpath_ros.execution.limits import RetimeLimits
+from foldpath_ros.execution.limits import FLIP_REASON, RetimeLimits
 from foldpath_ros.execution.path_filter import smooth_path
 from foldpath_ros.execution.retime import retime_path
 import numpy as np
@@ -193,8 +193,8 @@ def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02, relax_sig
                            fallback_deviation=fallback_deviation)
     # (a path whose spray direction turns over fails either way round)
     refused = [i for i, outcome in enumerate(outcomes) if outcome.trajectory is None
-               and 'spray direction turns' not in outcome.reason]
-    if reverse and refused:
+               and FLIP_REASON not in outcome.reason] if reverse else []
+    if refused:
         turned = retime_many([np.asarray(paths[i])[::-1].copy() for i in refused], limits,
                              workers, relax_sigma=relax_sigma,
                              fallback_deviation=fallback_deviation)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import time
 
 from foldpath_ros.data.sampling import arc_length, resample_path
-from foldpath_ros.execution.limits import MAX_DIRECTION_STEP
+from foldpath_ros.execution.limits import FLIP_REASON, MAX_DIRECTION_STEP
 from foldpath_ros.execution.ordering import order_paths
 from foldpath_ros.execution.parallel import Outcome, relax_smoothing, relaxations, retime_many
 from foldpath_ros.execution.path_filter import smooth_path
@@ -320,7 +320,7 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
         spent = budget > 0 and time.monotonic() - started >= budget
         turn = set() if spent else {
             key for key in failed if key[0] not in turned and _retryable(retimed[key].reason)
-            and 'spray direction turns' not in retimed[key].reason}
+            and FLIP_REASON not in retimed[key].reason}
         for key in turn:
             turned[key[0]] = retimed[key].reason
         failed = [key for key in failed if key not in turn]
@@ -333,7 +333,7 @@ def order_and_retime(candidates, live, settings, workers, cancelled=None, altern
         clock = time.perf_counter()
         for key in failed:
             pieces = []
-            if 'spray direction turns' in retimed[key].reason:
+            if FLIP_REASON in retimed[key].reason:
                 pieces = split_at_flips(retimed[key].path, MAX_DIRECTION_STEP)
             if len(pieces) < 1:
                 dropped[origins.get(key[0], key[0])] = retimed[key].reason
