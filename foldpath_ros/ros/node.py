@@ -14,6 +14,7 @@ Run: ``ros2 run foldpath_ros planner --ros-args -p model_path:=X.safetensors`` (
 """
 from dataclasses import dataclass
 import os
+import signal
 import sys
 import threading
 import time
@@ -454,12 +455,15 @@ def main(args=None):
 
 
 def _run(args):
+    held = _HeldInterrupts()
+    held.install()  # before rclpy.init: rclpy's handler chains to this one
     rclpy.init(args=args)
     try:
         node = PlannerNode()
     except StartupError as error:
         print(f'[planner] error: {error}', file=sys.stderr, flush=True)
         _try_shutdown()
+        held.release()
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         _try_shutdown()
@@ -472,7 +476,9 @@ def _run(args):
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
     try:
-        executor.spin()
+        held.release()  # inside the try: a SIGINT from here on stops the node below
+        if not held.pending:
+            executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -491,6 +497,52 @@ def _run(args):
 
 class _StoppedWhileStarting(Exception):
     """SIGINT (or an external shutdown) before the node was up: a clean stop."""
+
+
+class _HeldInterrupts:
+    """
+    Python's SIGINT handler for the node's start: it records a SIGINT instead of raising.
+
+    Python raises KeyboardInterrupt from its SIGINT handler in whatever Python code runs
+    next. During the start that may be code that native code calls with no way to unwind
+    (torch and its extensions load then): a KeyboardInterrupt there ended the planner with
+    ``terminate called after throwing an instance of 'pybind11::error_already_set'`` and
+    status -6 (seen in CI). Installed before ``rclpy.init``, this handler sits behind
+    rclpy's, which still shuts the context down at once; the start runs to its end (or to
+    the first rclpy call that finds the context down) and the node then stops cleanly.
+
+    :meth:`release` does not put the previous handler back with ``signal.signal``: that
+    would also replace rclpy's native handler, which chains to Python's, and SIGINT would
+    no longer shut the context down. The handler stays and hands every later SIGINT to the
+    previous one (Python's default: KeyboardInterrupt). A handler other than Python's
+    default (a background job inherits SIGINT ignored) is left alone, and so is everything
+    off the main thread, where ``signal.signal`` raises.
+    """
+
+    def __init__(self):
+        """Nothing installed yet; no SIGINT seen."""
+        self.pending = False
+        self.holding = False
+        self._previous = None
+
+    def install(self):
+        """Record SIGINTs from now on, if Python's default handler is the one in place."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+            return
+        self._previous = signal.signal(signal.SIGINT, self._handle)
+        self.holding = True
+
+    def _handle(self, signum, frame):
+        if self.holding:
+            self.pending = True
+        else:
+            self._previous(signum, frame)
+
+    def release(self):
+        """Stop holding: a SIGINT after this goes to the previous handler (it raises)."""
+        self.holding = False
 
 
 def _try_shutdown():
