@@ -2,7 +2,8 @@
 import math
 
 from foldpath_ros.metrics.ap_dtw import DELTA
-from foldpath_ros.train.criterion import focal_loss, LossWeights, SetCriterion, shape_quality
+from foldpath_ros.train.criterion import (focal_loss, LossWeights, polyline_distance,
+                                          SetCriterion, shape_quality)
 from foldpath_ros.train.matcher import hungarian_match
 from foldpath_ros.train.targets import PathTargets
 import pytest
@@ -174,6 +175,70 @@ def test_blend_target_is_the_mean_of_quality_and_shape():
         assert abs(other.confidence.item() - terms.confidence.item()) > 1e-3
 
 
+def test_polyline_distance_hand_values_and_gradient():
+    line = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]]])  # an L
+    points = torch.tensor([[[0.5, 0.2, 0.0], [2.0, 0.5, 0.0], [-1.0, 0.0, 0.0],
+                            [0.9, 0.5, 0.3]]], requires_grad=True)
+    # to the first leg, to the second leg's side, past the start, off the plane near the corner
+    expected = [0.2, 1.0, 1.0, math.hypot(0.1, 0.3)]
+    distance = polyline_distance(points, line)
+    assert distance[0].tolist() == pytest.approx(expected, rel=1e-6)
+    distance.sum().backward()
+    # the gradient of a distance is the unit vector from the closest point to the sample
+    assert points.grad[0, 0].tolist() == pytest.approx([0.0, 1.0, 0.0], abs=1e-6)
+    assert points.grad[0, 1].tolist() == pytest.approx([1.0, 0.0, 0.0], abs=1e-6)
+    on_line = torch.tensor([[[0.5, 0.0, 0.0]]], requires_grad=True)
+    polyline_distance(on_line, line).sum().backward()  # exactly on it: finite, no NaN
+    assert torch.isfinite(on_line.grad).all()
+    with pytest.raises(ValueError, match='at least 2 samples'):
+        polyline_distance(points, line[:, :1])
+
+
+def _shape_case(pred, gt):
+    targets = PathTargets(paths=gt[None, None], mask=torch.ones(1, 1, dtype=bool), counts=[1])
+    poses = pred[None, None]
+    match = hungarian_match(poses[..., :3], targets.paths[..., :3], targets.mask)
+    return poses, torch.tensor([[0.6]]), targets, match
+
+
+def test_shape_term_charges_the_shape_not_the_phase():
+    s = torch.linspace(-1.0, 1.0, 64)
+    gt = _raster(s)
+    ahead = _raster((s + 0.004).clamp(-1.0, 1.0))  # the same raster, 3.6 cm ahead
+    lifted = gt.clone()
+    lifted[:, 1] += 0.036  # 3.6 cm off it everywhere, along the spray direction
+    shaped = SetCriterion(LossWeights(shape=2.0))
+    plain = SetCriterion()
+    ahead_terms = shaped(*_shape_case(ahead, gt))
+    lifted_terms = shaped(*_shape_case(lifted, gt))
+    # the point terms see 3.6 cm in both; the shape term only where a U-turn's chord differs
+    assert ahead_terms.position.item() == pytest.approx(0.036, rel=0.05)
+    assert ahead_terms.shape.item() < 0.2 * lifted_terms.shape.item()
+    assert lifted_terms.shape.item() == pytest.approx(0.036, rel=1e-4)
+    # total = the paper's terms + weight * shape; weight 0 computes no shape term at all
+    base = plain(*_shape_case(lifted, gt))
+    assert base.shape is None and 'shape' not in base.as_floats()
+    assert lifted_terms.total.item() == pytest.approx(base.total.item()
+                                                      + 2.0 * lifted_terms.shape.item(), rel=1e-6)
+    assert lifted_terms.as_floats()['shape'] == pytest.approx(lifted_terms.shape.item())
+
+
+def test_shape_term_gradient_reaches_the_prediction():
+    s = torch.linspace(-1.0, 1.0, 16)
+    gt = _raster(s, passes=3)
+    pred = (gt + torch.cat([torch.full((16, 3), 0.01), torch.zeros(16, 3)], dim=-1))
+    pred.requires_grad_(True)
+    terms = SetCriterion(LossWeights(points=0.0, confidence=0.0, shape=1.0))(
+        *_shape_case(pred, gt))
+    terms.total.backward()
+    assert terms.shape.item() > 0.0
+    # descending the shape term alone moves the prediction towards its GT's curve
+    moved = (pred - 0.01 * pred.grad).detach()
+    again = SetCriterion(LossWeights(points=0.0, confidence=0.0, shape=1.0))(
+        *_shape_case(moved, gt))
+    assert again.shape.item() < terms.shape.item()
+
+
 def test_empty_batch_gives_confidence_only():
     poses = torch.randn(1, 2, 3, 6, requires_grad=True)
     targets = PathTargets(paths=torch.zeros(1, 1, 3, 6), mask=torch.zeros(1, 1, dtype=bool),
@@ -192,6 +257,8 @@ def test_bad_settings_are_refused():
         SetCriterion(alpha=1.5)
     with pytest.raises(ValueError, match='points'):
         LossWeights(points=-1.0)
+    with pytest.raises(ValueError, match='shape'):
+        LossWeights(shape=float('nan'))
 
 
 def test_focal_from_logits_equals_probabilities():

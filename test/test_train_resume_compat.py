@@ -11,6 +11,7 @@ import torch
 FIXTURES = Path(__file__).parent / 'fixtures'
 OLD_RUN = FIXTURES / 'pre_redesign_state'
 LOGGED_PER_RUN = ('samples_per_s', 'seconds')  # timings, not results
+ADDED_SINCE = ('fshape',)  # held-out measures logged since the fixture was recorded
 
 
 def _records(run_dir):
@@ -76,6 +77,8 @@ def test_old_state_resumes_to_the_end_as_the_old_code_did(tmp_path):
     continued = [_results(r) for r in records[len(before):]]
     assert len(continued) == len(expected['records'])
     for got, wanted in zip(continued, expected['records']):
+        if wanted['kind'] == 'eval':  # a new held-out measure, logged beside the old ones
+            assert all(0.0 <= got.pop(key) <= 1.0 for key in ADDED_SINCE)
         assert sorted(got) == sorted(wanted)
         assert got == {key: _approx(value) for key, value in wanted.items()}
     state = torch.load(run / 'train_state.pt', weights_only=True)

@@ -601,3 +601,24 @@ def test_canonical_pose_turns_training_and_heldout_items(tmp_path):
                                turned['points'])
     with pytest.raises(ValueError, match='canonical_pose'):
         TrainConfig(canonical_pose='yes')
+
+
+def test_shape_weight_adds_the_logged_shape_term(tmp_path):
+    """``shape_weight`` > 0: the train records log the shape term and their loss includes it."""
+    items = procedural_items(4)
+    heldout = procedural_items(2, seed_start=9_000)
+    torch.manual_seed(0)
+    trainer(tmp_path / 'plain', items, heldout, eval_every=2, epochs=1).run()
+    torch.manual_seed(0)
+    trainer(tmp_path / 'shape', items, heldout, eval_every=2, epochs=1, shape_weight=3.0).run()
+    plain = [r for r in read_metrics(tmp_path / 'plain' / 'metrics.jsonl')]
+    shaped = [r for r in read_metrics(tmp_path / 'shape' / 'metrics.jsonl')]
+    assert all('shape' not in r for r in plain)
+    first = next(r for r in shaped if r['kind'] == 'train')
+    same_first = next(r for r in plain if r['kind'] == 'train')
+    # the first step's weights are the same: only the total differs, by 3 x the shape term
+    assert first['position'] == pytest.approx(same_first['position'], rel=1e-6)
+    assert 0.0 < first['shape'] <= first['position'] + 1e-6  # a curve is never farther
+    assert first['loss'] == pytest.approx(same_first['loss'] + 3.0 * first['shape'], rel=1e-5)
+    evals = [r for r in shaped if r['kind'] == 'eval']
+    assert evals and all(0.0 <= r['fshape'] <= 1.0 and 'shape' in r for r in evals)

@@ -65,6 +65,9 @@ class TrainConfig:
     # Loss settings (see foldpath_ros.train.criterion).
     points_weight: float = 1.0
     confidence_weight: float = 1.0
+    # Weight of the shape term (the paths' symmetric distance as curves, no common s; see
+    # foldpath_ros.train.criterion). 0: the paper's loss, and the term is not computed.
+    shape_weight: float = 0.0
     focal_gamma: float = 2.0
     focal_alpha: float = None
     confidence_target: str = 'binary'
@@ -147,7 +150,7 @@ class TrainConfig:
         if not isinstance(self.canonical_pose, bool):
             raise ValueError(f'train.canonical_pose must be true or false, got '
                              f'{self.canonical_pose!r}')
-        LossWeights(self.points_weight, self.confidence_weight)  # validates
+        LossWeights(self.points_weight, self.confidence_weight, self.shape_weight)  # validates
         if not self.categories:
             raise ValueError('train.categories must not be empty')
 
@@ -173,6 +176,7 @@ class TrainConfig:
 
     def criterion(self):
         """Return the :class:`SetCriterion` these settings describe."""
-        return SetCriterion(LossWeights(self.points_weight, self.confidence_weight),
+        return SetCriterion(LossWeights(self.points_weight, self.confidence_weight,
+                                        self.shape_weight),
                             gamma=self.focal_gamma, alpha=self.focal_alpha,
                             confidence_target=self.confidence_target)

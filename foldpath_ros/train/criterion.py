@@ -1,13 +1,20 @@
 """
 FoldPath training loss: matched point loss and focal confidence loss, reported per term.
 
-``L = w_points * (L_position + L_orientation) + w_conf * L_conf`` (weights live in
-:class:`LossWeights`, outside the terms):
+``L = w_points * (L_position + L_orientation) + w_shape * L_shape + w_conf * L_conf``
+(weights live in :class:`LossWeights`, outside the terms; ``w_shape`` is 0 by default, the
+paper's loss):
 
 - ``L_position``: Euclidean distance between matched predicted and GT positions, averaged over
   the ``T`` samples of a path (normalised units).
 - ``L_orientation``: ``1 - cos`` between matched predicted and GT spray directions, averaged
   over ``T``.
+- ``L_shape``: the symmetric mean distance between the two paths as curves, with no common
+  parametrisation: each predicted sample's distance to the GT's polyline and each GT sample's
+  distance to the prediction's, averaged over both (:func:`polyline_distance`). The point
+  terms compare the paths at equal ``s``, so a long raster traced a few cm ahead of its GT
+  along the path pays the phase error everywhere while its shape is right; this term pays
+  only for the shape, which is what the metric's DTW alignment scores.
 - ``L_conf``: focal loss (Lin et al. 2017) with ``γ = 2`` in its standard form,
   ``-(1-p)^γ log p`` on positives (queries matched to a real GT path) and ``-p^γ log(1-p)`` on
   negatives. ``alpha`` defaults to ``None``: no class weighting, exactly the paper's equation;
@@ -63,10 +70,11 @@ class LossWeights:
 
     points: float = 1.0
     confidence: float = 1.0
+    shape: float = 0.0
 
     def __post_init__(self):
         """Validate the weights."""
-        for name in ('points', 'confidence'):
+        for name in ('points', 'confidence', 'shape'):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f'LossWeights.{name} must be finite and >= 0, got {value}')
@@ -81,6 +89,7 @@ class LossTerms:
     confidence: torch.Tensor
     total: torch.Tensor
     num_matched: int
+    shape: torch.Tensor = None  # None when its weight is 0 (not computed)
 
     @property
     def points(self):
@@ -89,10 +98,13 @@ class LossTerms:
 
     def as_floats(self):
         """Return the terms as a plain dict of Python floats (for logging)."""
-        return {'loss': float(self.total.detach()), 'points': float(self.points.detach()),
-                'position': float(self.position.detach()),
-                'orientation': float(self.orientation.detach()),
-                'conf': float(self.confidence.detach())}
+        out = {'loss': float(self.total.detach()), 'points': float(self.points.detach()),
+               'position': float(self.position.detach()),
+               'orientation': float(self.orientation.detach()),
+               'conf': float(self.confidence.detach())}
+        if self.shape is not None:
+            out['shape'] = float(self.shape.detach())
+        return out
 
 
 def focal_loss(probabilities, targets, gamma=2.0, alpha=None, eps=1e-6, from_logits=False):
@@ -135,6 +147,43 @@ def focal_loss(probabilities, targets, gamma=2.0, alpha=None, eps=1e-6, from_log
     return loss
 
 
+def _closest_on_polyline(points, line):
+    """
+    Return ``(gap (M, T, S-1), u (M, T, S-1))`` of points ``(M, T, 3)`` to segments of ``line``.
+
+    ``line`` is ``(M, S, 3)`` (S >= 2); ``gap`` is the distance from sample ``t`` of path
+    ``m`` to segment ``k`` of polyline ``m``, ``u`` in ``[0, 1]`` where along the segment the
+    closest point lies. Differentiable in both arguments.
+    """
+    start, end = line[:, :-1], line[:, 1:]  # (M, S-1, 3)
+    chord = end - start
+    length2 = (chord * chord).sum(dim=-1).clamp_min(1e-12)  # (M, S-1)
+    offset = points[:, :, None, :] - start[:, None]  # (M, T, S-1, 3)
+    u = ((offset * chord[:, None]).sum(dim=-1) / length2[:, None]).clamp(0.0, 1.0)  # (M, T, S-1)
+    closest = offset - u[..., None] * chord[:, None]
+    # the norm's gradient at 0 is NaN; a sample exactly on the line gets a tiny floor instead
+    gap = (closest * closest).sum(dim=-1).clamp_min(1e-18).sqrt()
+    return gap, u
+
+
+def polyline_distance(points, line):
+    """
+    Return ``(M, T)``: each point's distance to the polyline of the same row of ``line``.
+
+    ``points`` ``(M, T, 3)``, ``line`` ``(M, S, 3)`` with S >= 2; the minimum over the
+    polyline's segments, differentiable in both (the gradient flows through the closest
+    segment), computed in chunks of rows to bound the point-segment table's memory.
+    """
+    if line.shape[-2] < 2:
+        raise ValueError(f'polyline_distance needs a line of at least 2 samples, got '
+                         f'{line.shape[-2]}')
+    chunk = max(1, SHAPE_CHUNK_ELEMENTS // max(points.shape[1] * line.shape[1], 1))
+    parts = [_closest_on_polyline(points[rows], line[rows])[0].amin(dim=-1)
+             for rows in (slice(first, first + chunk)
+                          for first in range(0, points.shape[0], chunk))]
+    return torch.cat(parts) if parts else points.new_zeros(0, points.shape[1])
+
+
 def _near_polyline(points, directions, line, line_directions, distance, min_cosine):
     """
     Return ``(M, T)`` bool: sample ``t`` of path ``m`` lies near path ``m`` of ``line``.
@@ -143,12 +192,7 @@ def _near_polyline(points, directions, line, line_directions, distance, min_cosi
     with its direction within ``acos(min_cosine)`` of the line's direction there (the
     segment's end directions interpolated at the closest point).
     """
-    start, end = line[:, :-1], line[:, 1:]  # (M, S-1, 3)
-    chord = end - start
-    length2 = (chord * chord).sum(dim=-1).clamp_min(1e-12)  # (M, S-1)
-    offset = points[:, :, None, :] - start[:, None]  # (M, T, S-1, 3)
-    u = ((offset * chord[:, None]).sum(dim=-1) / length2[:, None]).clamp(0.0, 1.0)  # (M, T, S-1)
-    gap = torch.linalg.vector_norm(offset - u[..., None] * chord[:, None], dim=-1)
+    gap, u = _closest_on_polyline(points, line)
     along = torch.lerp(line_directions[:, None, :-1], line_directions[:, None, 1:], u[..., None])
     cosine = F.cosine_similarity(directions[:, :, None], along, dim=-1, eps=1e-8)
     return ((gap < distance) & (cosine > min_cosine)).any(dim=-1)
@@ -296,8 +340,15 @@ class SetCriterion:
             / normalizer
         total = self.weights.points * (position + orientation) \
             + self.weights.confidence * confidence
+        shape = None
+        if self.weights.shape > 0.0:
+            pred_xyz, gt_xyz = matched_pred[..., :3], matched_gt[..., :3]
+            both = polyline_distance(pred_xyz, gt_xyz).mean(dim=-1) \
+                + polyline_distance(gt_xyz, pred_xyz).mean(dim=-1)  # (M,)
+            shape = 0.5 * both.sum() / normalizer
+            total = total + self.weights.shape * shape
         return LossTerms(position=position, orientation=orientation, confidence=confidence,
-                         total=total, num_matched=num_matched)
+                         total=total, num_matched=num_matched, shape=shape)
 
 
 class TrainingLoss(torch.nn.Module):

@@ -27,7 +27,7 @@ import torch
 
 from . import run_folder
 from .augment import augment_item
-from .criterion import TrainingLoss
+from .criterion import shape_quality, TrainingLoss
 from .curves import plot_loss_curve
 from .distributed import all_reduce, Distributed, max_op, sum_op
 from .sources import collate
@@ -474,6 +474,9 @@ class Trainer:
         ``fproxy``: mean over GT paths of the index-aligned point-wise F-score of its matched
         prediction (fraction of samples within the F-score's δ = ``DELTA`` normalised units
         and θ = ``THETA_DEG``, ``foldpath_ros.metrics.ap_dtw``; 0 if unmatched).
+        ``fshape``: the same mean of the shape F-score (``criterion.shape_quality``: samples
+        near the other path's polyline, no common ``s``), which a path traced a little ahead
+        of its GT along its length keeps while ``fproxy`` loses it.
         ``recall50``: fraction of GT paths whose matched prediction has ``fproxy >= 0.5`` and
         confidence >= 0.5; ``precision50``: fraction of predictions with confidence >= 0.5
         that are such a match. The forward pass is the training one with the path head for
@@ -485,6 +488,7 @@ class Trainer:
         self.model.eval()
         sums = {}
         matched_total, gt_total, good_total, conf_total, f_total = 0, 0, 0, 0, 0.0
+        fshape_total = 0.0
         cos_limit = math.cos(math.radians(THETA_DEG))
         for start in range(0, len(self.heldout_items), batch_size):
             items = self.heldout_items[start:start + batch_size]
@@ -507,11 +511,14 @@ class Trainer:
             confident = confidences[batch_idx, query_idx] >= 0.5
             gt_total += int(targets.mask.sum())
             f_total += float(fscore.sum())
+            if len(fscore):
+                fshape_total += float(shape_quality(pred, gt).sum())
             good_total += int(((fscore >= 0.5) & confident).sum())
             conf_total += int((confidences >= 0.5).sum())
         result = {key: value / matched_total for key, value in sums.items()}
         result.update(fproxy=f_total / max(gt_total, 1), recall50=good_total / max(gt_total, 1),
-                      precision50=good_total / max(conf_total, 1))
+                      precision50=good_total / max(conf_total, 1),
+                      fshape=fshape_total / max(gt_total, 1))
         return result
 
     # ------------------------------------------------------------------ the run
