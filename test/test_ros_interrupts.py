@@ -60,3 +60,35 @@ def test_sigint_hold(case):
                             timeout=60)
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout == EXPECTED[case], result.stdout + result.stderr[-2000:]
+
+
+# The planner's whole start with a SIGINT forced into its last moment: the node is built,
+# then the signal lands while it is held, and rclpy shuts the context down before the
+# executor exists (its guard conditions then refuse the dead context).
+LATE_SIGINT = '''
+import sys
+from foldpath_ros.ros import node as planner
+
+class InterruptedAtTheEnd(planner.PlannerNode):
+    def __init__(self):
+        super().__init__()
+        interrupt()
+
+if __name__ == '__main__':
+    planner.PlannerNode = InterruptedAtTheEnd
+    # retime_workers 1: the warm-up plan retimes in the planning thread, in milliseconds
+    # (a worker pool's start would outlast the exit watchdog on a loaded machine)
+    code = planner._run(['planner', '--ros-args', '-p', 'model_path:=' + sys.argv[1],
+                         '-p', 'retime_workers:=1', '-r', '__node:=planner_late_sigint'])
+    print('status', code)
+'''
+
+
+def test_a_sigint_held_to_the_end_of_the_start_is_a_clean_stop(tiny_checkpoint):
+    """The node up, a held SIGINT pending, the context down: status 0, no traceback."""
+    code = textwrap.dedent(PRELUDE) + textwrap.dedent(LATE_SIGINT)
+    result = subprocess.run([sys.executable, '-c', code, str(tiny_checkpoint)],
+                            capture_output=True, text=True, timeout=120)
+    output = result.stdout + result.stderr
+    assert result.returncode == 0 and 'status 0' in result.stdout, output[-2000:]
+    assert 'planner ready' in output and 'Traceback' not in output, output[-2000:]

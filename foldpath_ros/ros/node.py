@@ -473,14 +473,20 @@ def _run(args):
             raise
         _try_shutdown()  # stopped while starting (rclpy raises RCLError): a clean stop
         raise _StoppedWhileStarting() from None
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
+    executor = None
     try:
+        if not held.pending:  # else rclpy has shut the context down: no executor can start
+            # (a SIGINT landing just here: its guard conditions raise RCLError, a stop too)
+            executor = MultiThreadedExecutor(num_threads=4)
+            executor.add_node(node)
         held.release()  # inside the try: a SIGINT from here on stops the node below
         if not held.pending:
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: B902 - RCLError: the context went down under the executor
+        if rclpy.ok():
+            raise
     finally:
         # Whatever hangs on the way out (a middleware thread, a process pool's manager on a
         # heavily loaded machine), the process ends within EXIT_WATCHDOG seconds of the stop.
@@ -489,7 +495,8 @@ def _run(args):
         watchdog.start()
         node.stop()
         parallel.shutdown(terminate=True)
-        executor.shutdown(timeout_sec=1.0)
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         _try_shutdown()
     return 0
