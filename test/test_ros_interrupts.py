@@ -8,7 +8,7 @@ import pytest
 # Each case runs in a fresh interpreter: signal handlers are process-wide, and a test run
 # started as a background job inherits SIGINT ignored, so the child sets Python's default
 # handler first (what an interactive `ros2 run` has).
-PRELUDE = '''
+PRELUDE = """
 import os, signal, time
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from foldpath_ros.ros.node import _HeldInterrupts
@@ -16,10 +16,10 @@ from foldpath_ros.ros.node import _HeldInterrupts
 def interrupt():
     os.kill(os.getpid(), signal.SIGINT)
     time.sleep(0.3)  # the handler runs at the next bytecode; rclpy's thread shuts down
-'''
+"""
 
 CASES = {
-    'held, then released': '''
+    'held, then released': """
 import rclpy
 held = _HeldInterrupts()
 held.install()
@@ -35,15 +35,15 @@ try:
 except KeyboardInterrupt:
     time.sleep(0.3)
     print('raised; ok', second.ok())  # and rclpy's handler still shuts down
-''',
-    'a non-default handler': '''
+""",
+    'a non-default handler': """
 signal.signal(signal.SIGINT, signal.SIG_IGN)
 held = _HeldInterrupts()
 held.install()
 interrupt()
 print('holding', held.holding, 'pending', held.pending,
       'ignored', signal.getsignal(signal.SIGINT) is signal.SIG_IGN)
-''',
+""",
 }
 
 EXPECTED = {
@@ -65,7 +65,7 @@ def test_sigint_hold(case):
 # The planner's whole start with a SIGINT forced into its last moment: the node is built,
 # then the signal lands while it is held, and rclpy shuts the context down before the
 # executor exists (its guard conditions then refuse the dead context).
-LATE_SIGINT = '''
+LATE_SIGINT = """
 import sys
 from foldpath_ros.ros import node as planner
 
@@ -81,7 +81,7 @@ if __name__ == '__main__':
     code = planner._run(['planner', '--ros-args', '-p', 'model_path:=' + sys.argv[1],
                          '-p', 'retime_workers:=1', '-r', '__node:=planner_late_sigint'])
     print('status', code)
-'''
+"""
 
 
 def test_a_sigint_held_to_the_end_of_the_start_is_a_clean_stop(tiny_checkpoint):

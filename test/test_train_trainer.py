@@ -611,8 +611,8 @@ def test_shape_weight_adds_the_logged_shape_term(tmp_path):
     trainer(tmp_path / 'plain', items, heldout, eval_every=2, epochs=1).run()
     torch.manual_seed(0)
     trainer(tmp_path / 'shape', items, heldout, eval_every=2, epochs=1, shape_weight=3.0).run()
-    plain = [r for r in read_metrics(tmp_path / 'plain' / 'metrics.jsonl')]
-    shaped = [r for r in read_metrics(tmp_path / 'shape' / 'metrics.jsonl')]
+    plain = list(read_metrics(tmp_path / 'plain' / 'metrics.jsonl'))
+    shaped = list(read_metrics(tmp_path / 'shape' / 'metrics.jsonl'))
     assert all('shape' not in r for r in plain)
     first = next(r for r in shaped if r['kind'] == 'train')
     same_first = next(r for r in plain if r['kind'] == 'train')
