@@ -13,9 +13,13 @@ import os, signal, time
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from foldpath_ros.ros.node import _HeldInterrupts
 
-def interrupt():
+def interrupt(context=None):
+    # SIGINT to this process; wait until `context` is down (rclpy's thread does that)
     os.kill(os.getpid(), signal.SIGINT)
-    time.sleep(0.3)  # the handler runs at the next bytecode; rclpy's thread shuts down
+    time.sleep(0.05)  # Python's handler runs at the next bytecode
+    deadline = time.monotonic() + 20.0
+    while context is not None and context.ok() and time.monotonic() < deadline:
+        time.sleep(0.01)
 """
 
 CASES = {
@@ -24,16 +28,18 @@ import rclpy
 held = _HeldInterrupts()
 held.install()
 rclpy.init()
-interrupt()  # held: recorded, not raised; rclpy's handler still shut its context down
+interrupt(rclpy.get_default_context())  # held: recorded, not raised; the context goes down
 print('pending', held.pending, 'ok', rclpy.ok())
 held.release()
 second = rclpy.context.Context()  # the default one is spent
 rclpy.init(context=second)
 try:
-    interrupt()
+    interrupt(second)
     print('not raised')
 except KeyboardInterrupt:
-    time.sleep(0.3)
+    interrupt_done = time.monotonic() + 20.0
+    while second.ok() and time.monotonic() < interrupt_done:
+        time.sleep(0.01)
     print('raised; ok', second.ok())  # and rclpy's handler still shuts down
 """,
     'a non-default handler': """
@@ -72,14 +78,16 @@ from foldpath_ros.ros import node as planner
 class InterruptedAtTheEnd(planner.PlannerNode):
     def __init__(self):
         super().__init__()
-        interrupt()
+        interrupt(self.context)
 
 if __name__ == '__main__':
     planner.PlannerNode = InterruptedAtTheEnd
-    # retime_workers 1: the warm-up plan retimes in the planning thread, in milliseconds
-    # (a worker pool's start would outlast the exit watchdog on a loaded machine)
+    # one retimer and no per-path budget: the warm-up plan retimes in the planning thread.
+    # A worker process would take seconds to start on a loaded machine, outlast the exit
+    # watchdog (whose os._exit leaves it running) and hold this test's pipes open.
     code = planner._run(['planner', '--ros-args', '-p', 'model_path:=' + sys.argv[1],
-                         '-p', 'retime_workers:=1', '-r', '__node:=planner_late_sigint'])
+                         '-p', 'retime_workers:=1', '-p', 'retime_path_budget:=0.0',
+                         '-r', '__node:=planner_late_sigint'])
     print('status', code)
 """
 

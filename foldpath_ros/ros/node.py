@@ -277,6 +277,8 @@ class PlannerNode(Node):
 
     def _warm_up(self):
         """Plan a synthetic sphere once so the first real cloud does not pay for warm-up."""
+        if self._shutting_down():  # a SIGINT held during the start: no pool to spawn
+            return
         started = time.perf_counter()
         try:
             self.planner.warm_up(self._settings())
