@@ -68,35 +68,48 @@ def test_sigint_hold(case):
     assert result.stdout == EXPECTED[case], result.stdout + result.stderr[-2000:]
 
 
-# The planner's whole start with a SIGINT forced into its last moment: the node is built,
-# then the signal lands while it is held, and rclpy shuts the context down before the
-# executor exists (its guard conditions then refuse the dead context).
-LATE_SIGINT = """
+# The planner's whole start with a SIGINT forced into it while it is held: during the model
+# load (rclpy shuts the context down before the node's first publisher exists), or at its
+# very end (the node is up, and the context goes down before the executor exists: its guard
+# conditions would refuse the dead context).
+FORCED_SIGINT = """
 import sys
 from foldpath_ros.ros import node as planner
 
-class InterruptedAtTheEnd(planner.PlannerNode):
+class Interrupted(planner.PlannerNode):
     def __init__(self):
         super().__init__()
-        interrupt(self.context)
+        if sys.argv[2] == 'end':
+            interrupt(self.context)
+
+    def _declare_and_load(self):
+        if sys.argv[2] == 'load':
+            interrupt(self.context)
+        return super()._declare_and_load()
 
 if __name__ == '__main__':
-    planner.PlannerNode = InterruptedAtTheEnd
-    # one retimer and no per-path budget: the warm-up plan retimes in the planning thread.
+    planner.PlannerNode = Interrupted
+    # one retimer and no per-path budget: a warm-up plan retimes in the planning thread.
     # A worker process would take seconds to start on a loaded machine, outlast the exit
     # watchdog (whose os._exit leaves it running) and hold this test's pipes open.
-    code = planner._run(['planner', '--ros-args', '-p', 'model_path:=' + sys.argv[1],
-                         '-p', 'retime_workers:=1', '-p', 'retime_path_budget:=0.0',
-                         '-r', '__node:=planner_late_sigint'])
+    try:
+        code = planner._run(['planner', '--ros-args', '-p', 'model_path:=' + sys.argv[1],
+                             '-p', 'retime_workers:=1', '-p', 'retime_path_budget:=0.0',
+                             '-r', '__node:=planner_forced_sigint'])
+    except planner._StoppedWhileStarting:
+        code = 'stopped while starting'
     print('status', code)
 """
 
 
-def test_a_sigint_held_to_the_end_of_the_start_is_a_clean_stop(tiny_checkpoint):
-    """The node up, a held SIGINT pending, the context down: status 0, no traceback."""
-    code = textwrap.dedent(PRELUDE) + textwrap.dedent(LATE_SIGINT)
-    result = subprocess.run([sys.executable, '-c', code, str(tiny_checkpoint)],
+@pytest.mark.parametrize('where,expected', [('load', 'status stopped while starting'),
+                                            ('end', 'status 0')])
+def test_a_sigint_held_during_the_start_is_a_clean_stop(tiny_checkpoint, where, expected):
+    """A SIGINT held in the model load or at the start's end: a clean stop, no traceback."""
+    code = textwrap.dedent(PRELUDE) + textwrap.dedent(FORCED_SIGINT)
+    result = subprocess.run([sys.executable, '-c', code, str(tiny_checkpoint), where],
                             capture_output=True, text=True, timeout=120)
     output = result.stdout + result.stderr
-    assert result.returncode == 0 and 'status 0' in result.stdout, output[-2000:]
-    assert 'planner ready' in output and 'Traceback' not in output, output[-2000:]
+    assert result.returncode == 0 and expected in result.stdout, output[-2000:]
+    assert 'Traceback' not in output and 'took over' not in output, output[-2000:]
+    assert ('planner ready' in output) == (where == 'end'), output[-2000:]
