@@ -13,13 +13,18 @@ import os, signal, time
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from foldpath_ros.ros.node import _HeldInterrupts
 
+def wait_down(context):
+    # rclpy's thread shuts the context down a moment after the signal
+    deadline = time.monotonic() + 20.0
+    while context.ok() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
 def interrupt(context=None):
-    # SIGINT to this process; wait until `context` is down (rclpy's thread does that)
+    # SIGINT to this process; wait until `context` is down
     os.kill(os.getpid(), signal.SIGINT)
     time.sleep(0.05)  # Python's handler runs at the next bytecode
-    deadline = time.monotonic() + 20.0
-    while context is not None and context.ok() and time.monotonic() < deadline:
-        time.sleep(0.01)
+    if context is not None:
+        wait_down(context)
 """
 
 CASES = {
@@ -37,9 +42,7 @@ try:
     interrupt(second)
     print('not raised')
 except KeyboardInterrupt:
-    interrupt_done = time.monotonic() + 20.0
-    while second.ok() and time.monotonic() < interrupt_done:
-        time.sleep(0.01)
+    wait_down(second)
     print('raised; ok', second.ok())  # and rclpy's handler still shuts down
 """,
     'a non-default handler': """

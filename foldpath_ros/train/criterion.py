@@ -60,7 +60,7 @@ import torch.nn.functional as F
 from .matcher import hungarian_match
 
 CONFIDENCE_TARGETS = ('binary', 'quality', 'shape', 'blend')
-# Point-segment pairs per chunk of shape_quality (bounds its memory to some 100 MB).
+# Point-segment pairs per chunk of rows (bounds the point-segment tables to some 100 MB).
 SHAPE_CHUNK_ELEMENTS = 2_000_000
 
 
@@ -166,6 +166,13 @@ def _closest_on_polyline(points, line):
     return gap, u
 
 
+def _row_chunks(points, line):
+    """Yield slices of rows whose ``(rows, T, S)`` point-segment tables stay within bounds."""
+    chunk = max(1, SHAPE_CHUNK_ELEMENTS // max(points.shape[1] * line.shape[1], 1))
+    for first in range(0, points.shape[0], chunk):
+        yield slice(first, first + chunk)
+
+
 def polyline_distance(points, line):
     """
     Return ``(M, T)``: each point's distance to the polyline of the same row of ``line``.
@@ -177,10 +184,8 @@ def polyline_distance(points, line):
     if line.shape[-2] < 2:
         raise ValueError(f'polyline_distance needs a line of at least 2 samples, got '
                          f'{line.shape[-2]}')
-    chunk = max(1, SHAPE_CHUNK_ELEMENTS // max(points.shape[1] * line.shape[1], 1))
     parts = [_closest_on_polyline(points[rows], line[rows])[0].amin(dim=-1)
-             for rows in (slice(first, first + chunk)
-                          for first in range(0, points.shape[0], chunk))]
+             for rows in _row_chunks(points, line)]
     return torch.cat(parts) if parts else points.new_zeros(0, points.shape[1])
 
 
@@ -217,10 +222,7 @@ def shape_quality(pred, gt, distance=DELTA, angle_deg=THETA_DEG):
         directions = F.normalize(pred[..., 3:], dim=-1, eps=1e-8)
         gt_directions = F.normalize(gt[..., 3:], dim=-1, eps=1e-8)
         scores = []
-        # paths in chunks: the point-segment tables are (chunk, T, S) large
-        chunk = max(1, SHAPE_CHUNK_ELEMENTS // max(pred.shape[1] * gt.shape[1], 1))
-        for first in range(0, pred.shape[0], chunk):
-            rows = slice(first, first + chunk)
+        for rows in _row_chunks(pred, gt):  # the point-segment tables are (rows, T, S)
             precision = _near_polyline(pred[rows, :, :3], directions[rows], gt[rows, :, :3],
                                        gt_directions[rows], distance, min_cosine)
             recall = _near_polyline(gt[rows, :, :3], gt_directions[rows], pred[rows, :, :3],

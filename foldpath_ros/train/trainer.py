@@ -511,8 +511,7 @@ class Trainer:
             confident = confidences[batch_idx, query_idx] >= 0.5
             gt_total += int(targets.mask.sum())
             f_total += float(fscore.sum())
-            if len(fscore):
-                fshape_total += float(shape_quality(pred, gt).sum())
+            fshape_total += float(shape_quality(pred, gt).sum())
             good_total += int(((fscore >= 0.5) & confident).sum())
             conf_total += int((confidences >= 0.5).sum())
         result = {key: value / matched_total for key, value in sums.items()}
