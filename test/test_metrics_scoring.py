@@ -48,7 +48,10 @@ def test_oracle_predictions_score_perfectly(dataset, tmp_path):
     assert summary['AP_DTW'] == pytest.approx(100.0)
     assert summary['AP_DTW_50'] == pytest.approx(100.0)
     assert summary['AP_DTW_easy'] == pytest.approx(100.0)
-    assert summary['coverage'] == pytest.approx(100.0)
+    # executed as the planner orders them, some strokes run the other way round: their
+    # spray's start and stop fall at the other ends, which the expert's film does not share
+    assert 99.5 < summary['coverage'] <= 100.0
+    assert summary['retime_skipped'] == 0
     assert summary['PCD'] < 1.0  # full-resolution GT against itself resampled
     assert summary['samples'] == 2 and summary['samples_without_prediction'] == 0
     assert summary['paths_per_part'] == summary['gt_paths_per_part'] == summary['gt_paths'] / 2
@@ -330,3 +333,33 @@ def test_duplicates_count_as_paths_but_paint_no_coverage(dataset, tmp_path):
     *_, off = fscore_matrices(tmp_path / 'twice', dataset, 'cuboids', 'test',
                               ScoreOptions(duplicate_distance=0.0), with_duplicates=True)
     assert not any(flag.any() for flag in off)
+
+
+def test_coverage_executes_a_two_face_prediction_as_the_planner_splits_it(dataset, tmp_path):
+    """
+    One prediction that sprays two opposite faces paints both, as the planner executes it.
+
+    The retimer refuses a path whose spray direction turns over; the planner splits it there
+    into two strokes (``order_and_retime``), so scoring does too: the joined prediction paints
+    what its two halves written apart paint, and nothing is skipped.
+    """
+    name = paintnet.read_split(dataset, 'cuboids', 'test')[0]
+    paths = [np.asarray(p, dtype=np.float64)
+             for p in paintnet.read_sample(dataset / 'cuboids' / name).paths]
+    sprays = [np.mean(p[:, 3:], axis=0) for p in paths]
+    first, second = next((i, j) for i in range(len(paths)) for j in range(i + 1, len(paths))
+                         if sprays[i] @ sprays[j] < -0.9)  # a box's opposite sides
+    joined = np.concatenate([paths[first], paths[second]])
+    summaries = {}
+    for label, predicted in (('joined', [joined]), ('apart', [paths[first], paths[second]])):
+        layout.write_prediction(tmp_path / label, 'cuboids', name, predicted,
+                                np.full(len(predicted), 0.9))
+        out = tmp_path / f'report_{label}'
+        assert main(['score', '--pred', str(tmp_path / label), '--data', str(dataset),
+                     '--out', str(out), '--no-progress', '--no-figures',
+                     '--max-samples', '1']) == 0
+        summaries[label] = read_report(out)
+    joined, apart = summaries['joined'], summaries['apart']
+    assert joined['retime_skipped'] == apart['retime_skipped'] == 0
+    assert 5.0 < apart['coverage'] < 95.0
+    assert joined['coverage'] == pytest.approx(apart['coverage'], abs=1.0)

@@ -29,21 +29,24 @@ For each category of the data set, for the samples of a split (``test`` by defau
   ``RetimeLimits()`` (the planner's limits, sampled at 4 ms rather than its 10 ms) unless
   ``retime_limits`` says otherwise, the predictions smoothed by the retimer at least as the
   planner smooths them (``position_smoothing``, the passes' millimetre wobble; the expert's
-  exact rasters as they are) (a refused prediction is retried as the planner's
-  ``relax_retime`` retries it, smoothed by
-  :func:`foldpath_ros.execution.parallel.relax_smoothing` with a twice, then four times looser
-  deviation bound, then the other way round; the expert's paths once with a 2 cm bound; both
-  by :func:`foldpath_ros.execution.retime_all`; predicted paths that still cannot be retimed
-  paint nothing and are counted as ``retime_skipped``) and simulated on the part's mesh;
-  coverage % and thickness CV averaged over samples.
+  exact rasters as they are). The predictions are executed as the planner executes them
+  (:func:`foldpath_ros.execution.order_and_retime`, no time budget): ordered from the
+  planner's ``home`` and each run in the direction the order gives it; a refused one retried
+  as ``relax_retime`` retries it (smoothed by
+  :func:`foldpath_ros.execution.parallel.relax_smoothing`, a twice, then four times looser
+  deviation bound), then turned round, split where its spray direction turns, and finally
+  replaced by its most confident duplicate; strokes that still cannot be retimed paint
+  nothing and are counted as ``retime_skipped``. The expert's paths are retimed as they
+  run, once with a 2 cm bound (:func:`foldpath_ros.execution.retime_all`). Both films are
+  simulated on the part's mesh; coverage % and thickness CV averaged over samples.
 """
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from foldpath_ros.checks import setting, validate
-from foldpath_ros.execution import retime_all, RetimeLimits, smooth_path, suppress_duplicates
+from foldpath_ros.execution import (order_and_retime, retime_all, RetimeLimits, smooth_path,
+                                    suppress_duplicates)
 from foldpath_ros.execution.limits import NETWORK_POSITION_SMOOTHING
-from foldpath_ros.execution.parallel import relax_smoothing
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
                                                 DEFAULT_DUPLICATE_OVERLAP)
@@ -185,13 +188,47 @@ def _published(prediction, keep, options):
     survivors' indices into ``prediction.paths``, most confident first; ``paths`` their
     filtered poses.
     """
+    order, smoothed, kept, _ = _candidates(prediction, keep, options)
+    return order[kept], [smoothed[k] for k in kept]
+
+
+def _candidates(prediction, keep, options):
+    """
+    Return ``(order, smoothed, kept, duplicates)``: ``keep`` as the planner takes its candidates.
+
+    ``order`` (K,) the indices of ``keep`` most confident first; ``smoothed`` their paths
+    low-pass filtered (``options.path_smoothing``); ``kept`` and ``duplicates`` what
+    :func:`foldpath_ros.execution.suppress_duplicates` says of ``smoothed`` (indices into it).
+    """
     keep = np.asarray(keep, dtype=np.int64)
     confidences = np.asarray(prediction.confidences, dtype=np.float64)
     order = keep[np.argsort(-confidences[keep], kind='stable')]
     smoothed = [smooth_path(prediction.paths[k], options.path_smoothing) for k in order]
-    kept, _ = suppress_duplicates(smoothed, options.duplicate_distance,
-                                  options.duplicate_overlap)
-    return order[kept], [smoothed[k] for k in kept]
+    kept, duplicates = suppress_duplicates(smoothed, options.duplicate_distance,
+                                           options.duplicate_overlap)
+    return order, smoothed, kept, duplicates
+
+
+def _executed(smoothed, kept, duplicates, options):
+    """
+    Return ``(trajectories, skipped)``: what the planner would execute of ``smoothed``.
+
+    The survivors ``kept`` of the duplicate test are ordered, turned, split, retried and
+    replaced by a spare duplicate as the planner does it
+    (:func:`foldpath_ros.execution.order_and_retime`, from the planner's ``home``, with
+    ``options.prediction_limits`` and no time budget); ``skipped`` counts the strokes no
+    prediction of which retimed.
+    """
+    from foldpath_ros.planner.settings import PlannerSettings
+
+    settings = PlannerSettings().replace(
+        limits=options.prediction_limits, path_smoothing=options.path_smoothing,
+        relax_retime=True, retime_path_budget=0.0, retime_plan_budget=0.0)
+    alternates = {}
+    for index, of, _ in duplicates:
+        alternates.setdefault(of, []).append(index)
+    result = order_and_retime(smoothed, kept, settings, 1, alternates=alternates)
+    return [t for t in result.trajectories if t is not None], len(result.dropped)
 
 
 def _snapped(prediction, mesh, index, max_offset):
@@ -315,7 +352,8 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
                             above_threshold=int(np.sum(np.asarray(prediction.confidences)
                                                        >= options.confidence_threshold)))
         # what the planner would publish at the threshold: duplicates out
-        published_indices, published = _published(prediction, keep, options)
+        order, smoothed, kept, duplicates = _candidates(prediction, keep, options)
+        published_indices = order[kept]
         score.published = len(published_indices)
         if published_indices.size:
             per_path = int(np.median([len(pred_norm[k]) for k in published_indices]))
@@ -327,10 +365,8 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         if do_coverage:
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
             reference_traj, _ = retime_all(sample.paths, options.retime_limits)
-            # a refused path retried as the planner retries it (relax_retime, then reversed)
-            predicted_traj, skipped = retime_all(
-                published, options.prediction_limits,
-                relax_sigma=relax_smoothing(options.path_smoothing), reverse=True)
+            # ordered, retried, turned round, split or replaced as the planner does it
+            predicted_traj, skipped = _executed(smoothed, kept, duplicates, options)
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)
