@@ -548,17 +548,17 @@ def test_a_raster_the_relaxed_retry_refuses_gets_a_last_resort(saved_path):
     assert np.mean(outcome.trajectory.spraying) > 0.5
 
 
-def test_retime_all_can_try_a_refused_path_the_other_way_round(saved_path):
+def test_a_raster_refused_one_way_retimes_the_other_way_round(saved_path):
     # A real network raster (test/fixtures/README.md) whose fits break the deviation and jerk
-    # limits run as predicted and pass run backwards; the coverage scoring turns a refused
-    # path round as the planner does.
+    # limits run as predicted and pass run backwards (order_and_retime turns a refused path
+    # round for this: test_planner's turned-round tests).
     from foldpath_ros.execution import retime_all
 
     path = saved_path('shelves_raster_one_way')
     limits = RetimeLimits(position_smoothing=0.0025)
     trajectories, skipped = retime_all([path], limits, fallback_deviation=0.0)
     assert skipped == 1 and not trajectories
-    (trajectory,), skipped = retime_all([path], limits, fallback_deviation=0.0, reverse=True)
+    (trajectory,), skipped = retime_all([path[::-1].copy()], limits, fallback_deviation=0.0)
     assert skipped == 0
     assert_within_limits(trajectory, limits)
     np.testing.assert_allclose(trajectory.positions[0], path[-1, :3], atol=0.02)

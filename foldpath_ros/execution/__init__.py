@@ -20,9 +20,11 @@ from foldpath_ros.execution.limits import RetimeError, RetimeLimits, Trajectory
 from foldpath_ros.execution.ordering import estimate_cell_time, ExecutionOrder, order_paths
 from foldpath_ros.execution.parallel import auto_workers, Outcome, retime_all, retime_many
 from foldpath_ros.execution.path_filter import smooth_path
-from foldpath_ros.execution.plan_retime import order_and_retime, suppress_duplicates
+from foldpath_ros.execution.plan_retime import (order_and_retime, spare_duplicates,
+                                                suppress_duplicates)
 from foldpath_ros.execution.retime import retime_path, SPRAY_SPEED_BAND
 
 __all__ = ['estimate_cell_time', 'ExecutionOrder', 'Outcome', 'RetimeError', 'RetimeLimits',
            'SPRAY_SPEED_BAND', 'Trajectory', 'auto_workers', 'order_and_retime', 'order_paths',
-           'retime_all', 'retime_many', 'retime_path', 'smooth_path', 'suppress_duplicates']
+           'retime_all', 'retime_many', 'retime_path', 'smooth_path', 'spare_duplicates',
+           'suppress_duplicates']

@@ -27,7 +27,7 @@ import threading
 import time
 
 from foldpath_ros.data.sampling import arc_length
-from foldpath_ros.execution.limits import FLIP_REASON, RetimeLimits
+from foldpath_ros.execution.limits import RetimeLimits
 from foldpath_ros.execution.path_filter import smooth_path
 from foldpath_ros.execution.retime import retime_path
 import numpy as np
@@ -173,33 +173,20 @@ def _retime_one(path, limits, budget=0.0, relax_sigma=0.0, fallback_deviation=0.
     return Outcome(None, '; '.join(reasons), path)
 
 
-def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02, relax_sigma=0.0,
-               reverse=False):
+def retime_all(paths, limits=None, workers=1, fallback_deviation=0.02):
     """
     Retime ``paths`` (each ``(K, 6)`` metres); return ``(trajectories, skipped)``.
 
     A path the retimer rejects with ``limits`` (default ``RetimeLimits()``) is retried once
     with ``max_deviation`` relaxed to ``fallback_deviation`` metres (a coarsely sampled
-    U-turn can make the smoothed path stray a few millimetres more than the default 5 mm), or,
-    with ``relax_sigma`` > 0 (m), as the planner's ``relax_retime`` retries it: smoothed by
-    that much with :func:`relaxations`' looser bounds; a path that still fails (too short,
-    degenerate) is skipped; with ``reverse``, after the same tries the other way round, as
-    the planner's ``order_and_retime`` turns a refused path round. ``trajectories`` lists the
+    U-turn can make the smoothed path stray a few millimetres more than the default 5 mm); a
+    path that still fails (too short, degenerate) is skipped. ``trajectories`` lists the
     retimed ones in input order, ``skipped`` counts the others. ``workers`` <= 1: in this
-    process.
+    process. (The planner's own retries, turns and splits are
+    :func:`foldpath_ros.execution.order_and_retime`'s.)
     """
     limits = limits or RetimeLimits()
-    outcomes = retime_many(paths, limits, workers, relax_sigma=relax_sigma,
-                           fallback_deviation=fallback_deviation)
-    # (a path whose spray direction turns over fails either way round)
-    refused = [i for i, outcome in enumerate(outcomes) if outcome.trajectory is None
-               and FLIP_REASON not in outcome.reason] if reverse else []
-    if refused:
-        turned = retime_many([np.asarray(paths[i])[::-1].copy() for i in refused], limits,
-                             workers, relax_sigma=relax_sigma,
-                             fallback_deviation=fallback_deviation)
-        for i, outcome in zip(refused, turned):
-            outcomes[i] = outcome
+    outcomes = retime_many(paths, limits, workers, fallback_deviation=fallback_deviation)
     trajectories = [outcome.trajectory for outcome in outcomes if outcome.trajectory is not None]
     return trajectories, len(outcomes) - len(trajectories)
 

@@ -175,6 +175,19 @@ def suppress_duplicates(candidates, distance, overlap=1.0):
     return kept, duplicates
 
 
+def spare_duplicates(duplicates):
+    """
+    Return ``{of: [index, ...]}``: each kept candidate's duplicates, most confident first.
+
+    ``duplicates`` as :func:`suppress_duplicates` returns them; the result is
+    :func:`order_and_retime`'s ``alternates``.
+    """
+    spares = {}
+    for index, of, _ in duplicates:
+        spares.setdefault(of, []).append(index)
+    return spares
+
+
 def _transit(paths, home):
     """Return the straight-line transit (m): home -> first start, each end -> next start."""
     points = [np.asarray(home, dtype=np.float64)]

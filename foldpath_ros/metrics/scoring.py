@@ -45,7 +45,7 @@ from pathlib import Path
 
 from foldpath_ros.checks import setting, validate
 from foldpath_ros.execution import (order_and_retime, retime_all, RetimeLimits, smooth_path,
-                                    suppress_duplicates)
+                                    spare_duplicates, suppress_duplicates)
 from foldpath_ros.execution.limits import NETWORK_POSITION_SMOOTHING
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
@@ -56,6 +56,7 @@ from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
 from foldpath_ros.metrics.predictions import read_prediction, SamplePrediction
+from foldpath_ros.planner.settings import PlannerSettings
 import numpy as np
 
 
@@ -129,6 +130,13 @@ class ScoreOptions:
     def prediction_limits(self):
         """Return ``retime_limits`` with ``position_smoothing``: what the predictions get."""
         return replace(self.retime_limits, position_smoothing=self.position_smoothing)
+
+    @property
+    def execution_settings(self):
+        """Return the planner's settings the predictions are executed with (no time budget)."""
+        return PlannerSettings().replace(
+            limits=self.prediction_limits, path_smoothing=self.path_smoothing,
+            relax_retime=True, retime_path_budget=0.0, retime_plan_budget=0.0)
 
 
 @dataclass
@@ -209,26 +217,19 @@ def _candidates(prediction, keep, options):
     return order, smoothed, kept, duplicates
 
 
-def _executed(smoothed, kept, duplicates, options):
+def _executed(smoothed, kept, duplicates, settings):
     """
     Return ``(trajectories, skipped)``: what the planner would execute of ``smoothed``.
 
     The survivors ``kept`` of the duplicate test are ordered, turned, split, retried and
     replaced by a spare duplicate as the planner does it
-    (:func:`foldpath_ros.execution.order_and_retime`, from the planner's ``home``, with
-    ``options.prediction_limits`` and no time budget); ``skipped`` counts the strokes no
-    prediction of which retimed.
+    (:func:`foldpath_ros.execution.order_and_retime` with ``settings``,
+    :attr:`ScoreOptions.execution_settings`); ``skipped`` counts the strokes no prediction of
+    which retimed.
     """
-    from foldpath_ros.planner.settings import PlannerSettings
-
-    settings = PlannerSettings().replace(
-        limits=options.prediction_limits, path_smoothing=options.path_smoothing,
-        relax_retime=True, retime_path_budget=0.0, retime_plan_budget=0.0)
-    alternates = {}
-    for index, of, _ in duplicates:
-        alternates.setdefault(of, []).append(index)
-    result = order_and_retime(smoothed, kept, settings, 1, alternates=alternates)
-    return [t for t in result.trajectories if t is not None], len(result.dropped)
+    result = order_and_retime(smoothed, kept, settings, 1,
+                              alternates=spare_duplicates(duplicates))
+    return result.trajectories, len(result.dropped)
 
 
 def _snapped(prediction, mesh, index, max_offset):
@@ -340,6 +341,7 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
         names = names[:options.max_samples]
     if not names:
         raise ValueError(f'{data_root}/{category}: the {split} split is empty')
+    execution = options.execution_settings
     samples, ap_inputs, confidences = [], [], []
     for index, name in enumerate(wrap(names, desc=f'{category}: PCD, coverage', unit='sample')):
         sample, prediction, norm, pred_norm, gt_norm = _ap_input(
@@ -366,7 +368,7 @@ def score_category(pred_root, data_root, category, split='test', options=None, p
             mesh = paint.PaintMesh(sample.mesh, options.spray_model.max_face_edge)
             reference_traj, _ = retime_all(sample.paths, options.retime_limits)
             # ordered, retried, turned round, split or replaced as the planner does it
-            predicted_traj, skipped = _executed(smoothed, kept, duplicates, options)
+            predicted_traj, skipped = _executed(smoothed, kept, duplicates, execution)
             score.retime_skipped = skipped
             reference = paint.simulate_thickness(mesh, reference_traj, options.spray_model)
             predicted = paint.simulate_thickness(mesh, predicted_traj, options.spray_model)

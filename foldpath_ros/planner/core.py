@@ -310,7 +310,7 @@ class Planner:
         import torch
 
         from foldpath_ros.execution import estimate_cell_time, order_and_retime
-        from foldpath_ros.execution import suppress_duplicates
+        from foldpath_ros.execution import spare_duplicates, suppress_duplicates
         from foldpath_ros.model.ensemble import predict_ensemble
 
         settings = self.resolved(settings)
@@ -344,10 +344,8 @@ class Planner:
         # Duplicates out, then order and retime in bounded time (execution.plan_retime).
         live, duplicates = suppress_duplicates(candidates, settings.duplicate_distance,
                                                settings.duplicate_overlap)
-        alternates = {}
-        for index, of, _ in duplicates:
-            alternates.setdefault(of, []).append(index)
-        result = order_and_retime(candidates, live, settings, workers, cancelled, alternates)
+        result = order_and_retime(candidates, live, settings, workers, cancelled,
+                                  spare_duplicates(duplicates))
         if cancelled is not None and cancelled():
             raise PlanCancelled('plan cancelled')
         dropped = [{'query': int(keep[index]),
