@@ -3,6 +3,7 @@
 import math
 
 from foldpath_ros.execution import retime_path, RetimeError, RetimeLimits, SPRAY_SPEED_BAND
+from foldpath_ros.execution.retime import sprayed_length
 from hypothesis import example, given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
@@ -507,6 +508,38 @@ def test_a_kink_the_grid_misses_slows_the_gun_there_only(monkeypatch, saved_path
     monkeypatch.setattr(retime, 'MAX_LOCAL_ROUNDS', 0)
     with pytest.raises(RetimeError, match='would last'):
         retime_path(path, limits)
+
+
+def test_a_raster_scaled_to_a_crawl_is_planned_with_local_caps(monkeypatch, saved_path):
+    # A real network path: the twenty-sixth session's shelves model's 10.8 m back-wall raster
+    # of test part shelves_0000489 (test/fixtures/README.md). Its first plan breaks a limit at
+    # a few bends; scaled down for the whole path, it fitted MAX_SAMPLES as a 615 s crawl
+    # whose speed never reached the spraying band: retimed, published, and painting nothing
+    # (the part's coverage 86 -> 73 %). Local caps slow it only at the bends.
+    from foldpath_ros.execution import retime
+
+    path = saved_path('shelves_back_raster_crawl')
+    limits = RetimeLimits(position_smoothing=0.0025)
+    trajectory = retime_path(path, limits)
+    assert_within_limits(trajectory, limits)
+    length = trajectory.path_length
+    assert length > 10.0
+    assert sprayed_length(trajectory) > 0.7 * length
+    assert trajectory.duration < 2.5 * length / limits.spray_speed
+    monkeypatch.setattr(retime, 'MAX_LOCAL_ROUNDS', 0)
+    crawl = retime_path(path, limits)  # the plan it replaced: within the limits, unsprayed
+    assert_within_limits(crawl, limits)
+    assert crawl.replans > 0 and sprayed_length(crawl) == 0.0
+    assert crawl.duration > 10 * trajectory.duration
+
+
+def test_sprayed_length_counts_the_spraying_stretches_only():
+    trajectory = retime_path(straight_path([0, 0, 0], [1, 0, 0], 20), RetimeLimits())
+    fired = sprayed_length(trajectory)
+    # a straight 1 m pass: at rest at both ends, so the ramps do not spray
+    assert 0.8 < fired < 1.0
+    trajectory.spraying[:] = False
+    assert sprayed_length(trajectory) == 0.0
 
 
 def test_a_raster_the_relaxed_retry_refuses_gets_a_last_resort(saved_path):

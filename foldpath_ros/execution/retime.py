@@ -69,7 +69,11 @@ A network path is a list of poses ``(T, 6)``: deposition points (m) and unit spr
    bend, such as a near-cusp where a coarsely sampled network raster turns, scaling the
    whole path down to a crawl) is retried once with local speed caps instead: the speed is
    capped only around the samples that broke a limit by more than ``LOCAL_RATIO``
-   (:func:`_local_caps`), before any limit is scaled.
+   (:func:`_local_caps`), before any limit is scaled. A path that retimed only with its
+   limits scaled down is planned with local caps too, since the scaled plan may be a crawl
+   below the spraying band that still fits ``MAX_SAMPLES``; the local plan is kept when it
+   sprays more of the path and is no slower, or when the scaled one sprays less than
+   ``CRAWL_SHARE`` of it (:func:`sprayed_length`).
 
 The gun sprays (``Trajectory.spraying``) where the speed is within ``SPRAY_SPEED_BAND``
 (+-2 %) of ``spray_speed`` and the sample lies on the input path, not on its ``overtravel``
@@ -106,8 +110,9 @@ FIT_ATTEMPTS = 4
 # is capped around those samples only -- at LOCAL_MARGIN times the speed that would have
 # complied there (acceleration ~ v^2, jerk ~ v^3, angular velocity ~ v, angular acceleration
 # ~ v^2 on a fixed curve), LOCAL_REACH m either side -- at most MAX_LOCAL_ROUNDS times,
-# before the limits are scaled down for the whole path. A path the first try retimes is
-# retimed exactly as before. Violations spread over more than LOCAL_SHARE of the path's
+# before the limits are scaled down for the whole path. A path the first try retimes
+# without scaling a limit is retimed exactly as before (one it retimes only scaled down:
+# CRAWL_SHARE). Violations spread over more than LOCAL_SHARE of the path's
 # length are not local: they scale the limits at once.
 # Only samples over a limit by more than LOCAL_RATIO are capped; a plan whose worst excess is
 # smaller is scaled as a whole, as before (a few per cent costs a few per cent of the time,
@@ -117,6 +122,11 @@ LOCAL_MARGIN = 0.9
 LOCAL_REACH = 0.01
 MAX_LOCAL_ROUNDS = 4
 LOCAL_SHARE = 0.1
+# A plan whose limits were scaled down for the whole path is planned again with local caps,
+# and the local plan kept if it sprays more of the path and is no slower, or if the scaled
+# one sprays less than this share of the path (a crawl: seen on a 10.8 m shelves raster,
+# 615 s with the gun never in its band, against 55 s and 81 % sprayed with local caps).
+CRAWL_SHARE = 0.25
 
 
 # --------------------------------------------------------------------------------------------
@@ -280,7 +290,7 @@ def retime_path(path, limits=None):
     poses, length = validated_poses(path)
     poses, first_row, last_row = with_overtravel(poses, length, limits.overtravel)
     try:
-        return _retime_poses(poses, first_row, last_row, limits, 0)
+        trajectory = _retime_poses(poses, first_row, last_row, limits, 0)
     except RetimeError as error:
         if MAX_LOCAL_ROUNDS <= 0 or not getattr(error, 'retry_locally', False):
             raise
@@ -289,6 +299,25 @@ def retime_path(path, limits=None):
         except RetimeError as local_error:
             raise RetimeError(f'{error}; with local speed caps: '
                               f'{str(local_error).split(": ", 1)[-1]}') from None
+    if MAX_LOCAL_ROUNDS <= 0 or trajectory.replans == 0:
+        return trajectory  # no limit was scaled down: local caps would plan the same
+    # Scaled down for the whole path, it may spray little or nothing (a crawl below the
+    # spraying band); local caps slow it only where it broke a limit.
+    try:
+        local = _retime_poses(poses, first_row, last_row, limits, MAX_LOCAL_ROUNDS)
+    except RetimeError:
+        return trajectory
+    first, other = sprayed_length(trajectory), sprayed_length(local)
+    if other > first and (local.duration <= trajectory.duration
+                          or first < CRAWL_SHARE * trajectory.path_length):
+        return local
+    return trajectory
+
+
+def sprayed_length(trajectory):
+    """Return the length (m) of ``trajectory``'s path along which the gun fires."""
+    steps = np.diff(trajectory.arc_length)
+    return float(np.sum(steps[trajectory.spraying[1:] & trajectory.spraying[:-1]]))
 
 
 def _retime_poses(poses, first_row, last_row, limits, local_limit):
@@ -424,4 +453,5 @@ def _retime_poses(poses, first_row, last_row, limits, local_limit):
     raise error
 
 
-__all__ = ['RetimeError', 'RetimeLimits', 'Trajectory', 'retime_path', 'SPRAY_SPEED_BAND']
+__all__ = ['RetimeError', 'RetimeLimits', 'Trajectory', 'retime_path', 'SPRAY_SPEED_BAND',
+           'sprayed_length']
