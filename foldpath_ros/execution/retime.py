@@ -290,21 +290,21 @@ def retime_path(path, limits=None):
     poses, length = validated_poses(path)
     poses, first_row, last_row = with_overtravel(poses, length, limits.overtravel)
     try:
-        trajectory = _retime_poses(poses, first_row, last_row, limits, 0)
+        trajectory, localisable = _retime_poses(poses, first_row, last_row, limits, 0)
     except RetimeError as error:
         if MAX_LOCAL_ROUNDS <= 0 or not getattr(error, 'retry_locally', False):
             raise
         try:
-            return _retime_poses(poses, first_row, last_row, limits, MAX_LOCAL_ROUNDS)
+            return _retime_poses(poses, first_row, last_row, limits, MAX_LOCAL_ROUNDS)[0]
         except RetimeError as local_error:
             raise RetimeError(f'{error}; with local speed caps: '
                               f'{str(local_error).split(": ", 1)[-1]}') from None
-    if MAX_LOCAL_ROUNDS <= 0 or trajectory.replans == 0:
-        return trajectory  # no limit was scaled down: local caps would plan the same
+    if MAX_LOCAL_ROUNDS <= 0 or trajectory.replans == 0 or not localisable:
+        return trajectory  # no limit scaled down, or local caps would plan the same
     # Scaled down for the whole path, it may spray little or nothing (a crawl below the
     # spraying band); local caps slow it only where it broke a limit.
     try:
-        local = _retime_poses(poses, first_row, last_row, limits, MAX_LOCAL_ROUNDS)
+        local, _ = _retime_poses(poses, first_row, last_row, limits, MAX_LOCAL_ROUNDS)
     except RetimeError:
         return trajectory
     first, other = sprayed_length(trajectory), sprayed_length(local)
@@ -324,10 +324,11 @@ def _retime_poses(poses, first_row, last_row, limits, local_limit):
     """
     Retime validated ``poses`` (with overtravel rows); raise :class:`RetimeError` on failure.
 
-    ``local_limit`` rounds of :func:`_local_caps` come before the limits are scaled down.
-    The error's ``retry_locally`` says whether local caps could change the outcome: some fit
-    was refused as too long and some plan broke a limit by more than :data:`LOCAL_RATIO` (with
-    neither, a retry with local rounds would plan exactly the same).
+    Returns ``(trajectory, localisable)``: ``localisable`` says whether some plan broke a
+    limit by more than :data:`LOCAL_RATIO` (without that, a plan with local rounds would be
+    exactly the same). ``local_limit`` rounds of :func:`_local_caps` come before the limits
+    are scaled down. The error's ``retry_locally`` says whether local caps could change the
+    outcome of a failure: some fit was refused as too long and some plan was localisable.
     """
     limit_values = (limits.spray_speed, limits.max_acceleration, limits.max_jerk,
                     limits.max_angular_velocity, limits.max_angular_acceleration)
@@ -447,7 +448,7 @@ def _retime_poses(poses, first_row, last_row, limits, local_limit):
             max_speed=measured[0], max_acceleration=measured[1], max_jerk=measured[2],
             max_angular_velocity=measured[3], max_angular_acceleration=measured[4],
             max_deviation=deviation, limits=limits, replans=replans,
-            _evaluate=_Evaluator(geometry, phases, duration))
+            _evaluate=_Evaluator(geometry, phases, duration)), localisable
     error = RetimeError('no trajectory within the limits: ' + '; '.join(failures))
     error.retry_locally = any_too_long and localisable
     raise error
