@@ -209,6 +209,24 @@ def test_eval_runs_a_checkpoint_through_the_same_scoring(dataset, tmp_path, tiny
     assert 0.0 <= summary['AP_DTW_easy'] <= 100.0
 
 
+def test_eval_asks_the_network_for_the_waypoints_given(dataset, tmp_path, tiny_checkpoint,
+                                                       capsys):
+    out = tmp_path / 'dense'
+    common = ['--data', str(dataset), '--no-progress', '--no-coverage', '--max-samples', '1',
+              '--no-figures']
+    assert main(['eval', '--checkpoint', str(tiny_checkpoint), '--out', str(out),
+                 '--num-waypoints', '75'] + common) == 0
+    name = paintnet.read_split(dataset, 'cuboids', 'test')[0]
+    written = layout.read_prediction(out / 'predictions', 'cuboids', name)
+    assert all(p.shape == (75, 6) for p in written.paths)  # the checkpoint's own: 32
+    assert json.loads((out / 'report.json').read_text())['settings']['num_waypoints'] == 75
+    for bad, message in ((['--checkpoint', str(tiny_checkpoint), '--num-waypoints', '1'],
+                          'num_waypoints'),
+                         (['--method', 'retrieval', '--num-waypoints', '75'], '--checkpoint')):
+        assert main(['eval', '--out', str(tmp_path / 'bad')] + bad + common) == 1
+        assert message in capsys.readouterr().err
+
+
 def test_retrieval_baseline_scores_through_eval(dataset, tmp_path):
     out = tmp_path / 'retrieval'
     assert main(['eval', '--method', 'retrieval', '--data', str(dataset), '--out', str(out),

@@ -96,6 +96,10 @@ def register(subparsers):
                           help='clouds drawn per sample and planned together, the paths '
                           "combined per query, as the planner's ensemble_clouds (default: "
                           "the planner's; 1: one cloud, the paper's protocol)")
+    evaluate.add_argument('--num-waypoints', type=int, default=None,
+                          help="waypoints per path asked of the network, as the planner's "
+                          "num_waypoints (default: the checkpoint's test_waypoints, the "
+                          "paper's 384)")
     evaluate.set_defaults(func=run_eval)
 
     score = subparsers.add_parser(
@@ -261,7 +265,8 @@ def run_baseline_retrieval(args):
 
 def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=None,
                        batch_size=4, device='cpu', progress=None, selection=None,
-                       model_category='auto', min_probability=0.8, ensemble=1):
+                       model_category='auto', min_probability=0.8, ensemble=1,
+                       num_waypoints=None):
     """
     Run a checkpoint on a split and write every query's path in the predictions layout.
 
@@ -297,7 +302,8 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     model_set = load_model_set(checkpoint, device=device) if is_model_set(checkpoint) else None
     loaded = model_set.general if model_set else load_checkpoint(checkpoint, device=device)
     config = loaded.config
-    s = torch.linspace(-1.0, 1.0, config.test_waypoints, device=device)  # (T,)
+    s = torch.linspace(-1.0, 1.0, int(num_waypoints or config.test_waypoints),
+                       device=device)  # (T,)
     # centred and turned as the model was trained (its train_config)
     canonical = loaded.canonical_pose
     count = 0
@@ -399,6 +405,9 @@ def run_eval(args):
     pred_dir = Path(args.save_predictions or Path(args.out) / 'predictions')
     progress = _progress(args)
     if args.method == 'retrieval':
+        if args.num_waypoints is not None:
+            raise ValueError('--num-waypoints asks the network for its paths: it needs '
+                             '--checkpoint (the retrieval baseline copies training paths)')
         count = _write_retrieval(args.data, pred_dir, args.split, categories,
                                  args.max_samples, progress)
         method, extra = 'retrieval', {'method': 'retrieval'}
@@ -409,15 +418,18 @@ def run_eval(args):
         settings = PlannerSettings(category=args.category, **(
             {} if args.category_min_probability is None
             else {'category_min_probability': args.category_min_probability}), **(
-            {} if args.ensemble is None else {'ensemble_clouds': args.ensemble}))
+            {} if args.ensemble is None else {'ensemble_clouds': args.ensemble}), **(
+            {} if args.num_waypoints is None else {'num_waypoints': args.num_waypoints}))
         selection = {}
         count = predict_checkpoint(args.checkpoint, args.data, args.split, categories,
                                    pred_dir, args.max_samples, args.batch_size, args.device,
                                    progress, selection, settings.category,
-                                   settings.category_min_probability, settings.ensemble_clouds)
+                                   settings.category_min_probability, settings.ensemble_clouds,
+                                   settings.num_waypoints)
         name = Path(args.checkpoint).name
         method = name[:-len(SUFFIX)] + '_set' if is_model_set(name) else Path(name).stem
-        extra = {'checkpoint': str(args.checkpoint), 'ensemble': settings.ensemble_clouds}
+        extra = {'checkpoint': str(args.checkpoint), 'ensemble': settings.ensemble_clouds,
+                 'num_waypoints': settings.num_waypoints}
         if selection:
             right = sum(row.get(true, 0) for true, row in selection.items())
             extra.update(model_category=settings.category,

@@ -1,0 +1,187 @@
+#!/usr/bin/env python3
+"""
+Why the containers' corrugated walls score low: how their spray directions can be known.
+
+    python scripts/corrugation_probe.py directions --data data/procedural --max-samples 10
+    python scripts/corrugation_probe.py reorient --pred reports/containers27/predictions \
+        --data data/procedural --max-samples 10 --radius 0.05
+
+The procedural containers' walls are corrugated (``foldpath_ros.data.parts``: a sine or
+rounded square wave, 1.5-4 cm amplitude, 12-35 cm period); the expert's spray direction on
+them follows the wave's analytic normal (``foldpath_ros.data.expert.panel_poses``), while the
+mesh is the wave sampled 8 times per period. Only corrugated strokes are probed: those whose
+spray directions vary (the mean unit direction shorter than ``--min-spread``; a flat face's
+is 1).
+
+``directions`` prints, over the probed strokes' poses that lie on the mesh, the share whose
+spray direction is within the metric's 10 degrees of the normal of the mesh facet under it
+(what a perfect scan could know at best), and of the normal of a plane fitted to the
+``--scan-points`` nearest scan points (``--neighbours``) of a seeded surface scan of that many
+points, for each scan size given.
+
+``reorient`` scores a category's predictions for AP as ``foldpath score`` does (the same
+seeded 20,000-point scan, snap, normalisation and tolerances), once as they are and once
+with each snapped pose's spray direction replaced by the normal of the plane fitted to the
+scan points within ``--radius`` of it, where that fit is planar (smallest eigenvalue at most
+``--planarity`` times the middle one), has at least 6 points, and lies within
+``--max-angle`` degrees of the predicted direction: whether the scan can give the network's
+paths the directions it cannot see in its 2048-point input.
+"""
+import argparse
+from pathlib import Path
+import sys
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+THETA_DEG = 10.0
+
+
+def corrugated_strokes(sample, min_spread):
+    """Return the (K, 6) strokes of ``sample`` whose spray directions vary (corrugated)."""
+    strokes = []
+    for path in sample.paths:
+        path = np.asarray(path, dtype=np.float64)
+        unit = path[:, 3:] / np.linalg.norm(path[:, 3:], axis=1, keepdims=True)
+        if np.linalg.norm(unit.mean(axis=0)) < min_spread:
+            strokes.append(np.concatenate([path[:, :3], unit], axis=1))
+    return strokes
+
+
+def plane_normal(points):
+    """Return the unit normal (3,) and the eigenvalues (3,) of the plane fitted to points."""
+    centred = points - points.mean(axis=0)
+    values, vectors = np.linalg.eigh(centred.T @ centred / len(points))
+    return vectors[:, 0], values
+
+
+def within(normals, directions):
+    """Return (K,) bool: ``normals`` within THETA_DEG of ``directions``, either sign."""
+    cosine = np.abs(np.einsum('ij,ij->i', normals, directions))
+    return cosine > np.cos(np.radians(THETA_DEG))
+
+
+def run_directions(args):
+    """Print the shares of corrugated strokes' directions a mesh or scan can know."""
+    from scipy.spatial import cKDTree
+    import trimesh
+
+    from foldpath_ros.data import paintnet
+    from foldpath_ros.data.surface import sample_surface
+
+    names = paintnet.read_split(args.data, 'containers', 'test')[:args.max_samples]
+    facet, scans, total = 0, dict.fromkeys(args.scan_points, 0), 0
+    for index, name in enumerate(names):
+        sample = paintnet.read_sample(Path(args.data) / 'containers' / name)
+        mesh = trimesh.Trimesh(sample.mesh.vertices, sample.mesh.faces, process=False)
+        poses = [stroke[::args.stride] for stroke in corrugated_strokes(sample, args.min_spread)]
+        if not poses:
+            continue
+        poses = np.concatenate(poses)
+        _, distance, triangle = trimesh.proximity.closest_point(mesh, poses[:, :3])
+        poses, triangle = poses[distance < 1e-4], triangle[distance < 1e-4]
+        total += len(poses)
+        facet += int(within(mesh.face_normals[triangle], poses[:, 3:]).sum())
+        for count in args.scan_points:
+            scan = sample_surface(sample.mesh.vertices, sample.mesh.faces, count,
+                                  np.random.default_rng(index))
+            _, neighbours = cKDTree(scan).query(poses[:, :3], args.neighbours)
+            normals = np.stack([plane_normal(scan[row])[0] for row in neighbours])
+            scans[count] += int(within(normals, poses[:, 3:]).sum())
+    if not total:
+        raise SystemExit('no corrugated stroke found')
+    print(f'{len(names)} test containers, {total} corrugated-stroke poses on the mesh: '
+          f'within {THETA_DEG:g} degrees of the facet normal {facet / total:.2f}')
+    for count, hits in scans.items():
+        print(f'  of a plane through the {args.neighbours} nearest of a {count}-point scan: '
+              f'{hits / total:.2f}')
+    return 0
+
+
+def reoriented(path, scan, tree, args):
+    """Return ``path`` (T, 6) with spray directions from the scan's planes where they fit."""
+    path = np.array(path, dtype=np.float64)
+    directions = path[:, 3:] / np.linalg.norm(path[:, 3:], axis=1, keepdims=True)
+    for i, rows in enumerate(tree.query_ball_point(path[:, :3], args.radius)):
+        if len(rows) < 6:
+            continue
+        normal, values = plane_normal(scan[rows])
+        if values[0] > args.planarity * values[1]:
+            continue
+        normal = normal if normal @ directions[i] >= 0 else -normal
+        if normal @ directions[i] >= np.cos(np.radians(args.max_angle)):
+            path[i, 3:] = normal
+    return path
+
+
+def run_reorient(args):
+    """Print AP of the predictions as scored, then with directions from the scan."""
+    from foldpath_ros.data import paintnet
+    from foldpath_ros.data.normalize import Normalization
+    from foldpath_ros.data.surface import sample_surface
+    from foldpath_ros.execution.surface_snap import ScannedSurface, snap_to_surface
+    from foldpath_ros.metrics import ap_dtw
+    from foldpath_ros.metrics.predictions import read_prediction
+    from foldpath_ros.metrics.scoring import SCAN_POINTS, ScoreOptions
+
+    options = ScoreOptions()
+    scale = paintnet.dataset_scale_factor(args.data, [args.category])
+    names = paintnet.read_split(args.data, args.category, 'test')[:args.max_samples]
+    inputs = {'as scored': [], 'directions from the scan': []}
+    confidences = []
+    for index, name in enumerate(names):
+        sample = paintnet.read_sample(Path(args.data) / args.category / name)
+        prediction = read_prediction(args.pred, args.category, name)
+        scan = sample_surface(sample.mesh.vertices, sample.mesh.faces, SCAN_POINTS,
+                              np.random.default_rng(index))
+        surface = ScannedSurface(scan)
+        snapped = [snap_to_surface(p, surface, options.surface_snap) for p in prediction.paths]
+        norm = Normalization.for_mesh(sample.mesh.vertices, scale)
+        spacing = options.gt_max_spacing / scale
+        gt = [ap_dtw.densify_path(norm.to_model(p), spacing) for p in sample.paths]
+        for key, paths in (('as scored', snapped), ('directions from the scan', [
+                reoriented(p, scan, surface.tree, args) for p in snapped])):
+            inputs[key].append(([norm.to_model(p) for p in paths], gt))
+        confidences.append(np.asarray(prediction.confidences, dtype=np.float64))
+    for key, samples in inputs.items():
+        summary = ap_dtw.ap_summary(ap_dtw.dataset_fscores(samples, workers=args.workers),
+                                    confidences)
+        print(f'{args.category}, {len(names)} test parts, {key}: AP_DTW '
+              f'{summary["AP_DTW"]:.1f}, AP50 {summary["AP_DTW_50"]:.1f}, easy '
+              f'{summary["AP_DTW_easy"]:.1f}')
+    return 0
+
+
+def main(argv=None):
+    """Parse the command line and run the probe; returns the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    commands = parser.add_subparsers(dest='command', required=True)
+    directions = commands.add_parser('directions', help='what a mesh or a scan can know')
+    directions.add_argument('--data', required=True)
+    directions.add_argument('--max-samples', type=int, default=10)
+    directions.add_argument('--scan-points', type=int, nargs='+', default=[20_000, 200_000])
+    directions.add_argument('--neighbours', type=int, default=12)
+    directions.add_argument('--stride', type=int, default=5, help='every k-th pose')
+    directions.add_argument('--min-spread', type=float, default=0.97)
+    directions.set_defaults(func=run_directions)
+    reorient = commands.add_parser('reorient', help='AP with directions from the scan')
+    reorient.add_argument('--pred', required=True)
+    reorient.add_argument('--data', required=True)
+    reorient.add_argument('--category', default='containers')
+    reorient.add_argument('--max-samples', type=int, default=10)
+    reorient.add_argument('--radius', type=float, default=0.05)
+    reorient.add_argument('--planarity', type=float, default=0.3)
+    reorient.add_argument('--max-angle', type=float, default=60.0)
+    reorient.add_argument('--workers', type=int, default=1)
+    reorient.set_defaults(func=run_reorient)
+    args = parser.parse_args(argv)
+    if args.max_samples < 1:
+        parser.error('--max-samples must be at least 1')
+    return args.func(args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
