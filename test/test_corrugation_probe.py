@@ -1,0 +1,50 @@
+"""``scripts/corrugation_probe.py`` on real procedural containers and a scanned plane."""
+import argparse
+import importlib.util
+from pathlib import Path
+
+from foldpath_ros.data import generate
+from foldpath_ros.data import paintnet
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / 'scripts' / 'corrugation_probe.py'
+
+
+@pytest.fixture(scope='module')
+def script():
+    """Return the script, imported as a module."""
+    spec = importlib.util.spec_from_file_location('corrugation_probe', SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_corrugated_strokes_are_the_walls_whose_directions_swing(script, tmp_path):
+    """A container's corrugated walls are probed; its flat bottom never is."""
+    generate.generate_dataset(tmp_path, ['containers'], 2, seed=3, test_fraction=0.5,
+                              progress=False)
+    name = paintnet.read_split(tmp_path, 'containers', 'test')[0]
+    sample = paintnet.read_sample(tmp_path / 'containers' / name)
+    strokes = script.corrugated_strokes(sample, 0.97)
+    assert 2 <= len(strokes) < len(sample.paths)  # the long walls at least, not the bottom
+    for stroke in strokes:
+        assert np.allclose(np.linalg.norm(stroke[:, 3:], axis=1), 1.0)
+        mean = stroke[:, 3:].mean(axis=0)
+        assert np.linalg.norm(mean) < 0.97 and abs(mean[2]) < 0.5  # horizontal, swinging
+
+
+def test_reoriented_takes_the_scan_planes_normal_within_the_angle(script):
+    """On a scanned plane a pose 30 degrees off square turns square; one 70 degrees off stays."""
+    from scipy.spatial import cKDTree
+
+    grid = np.arange(-0.2, 0.2001, 0.01)
+    x, y = np.meshgrid(grid, grid)
+    scan = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)  # the plane z = 0
+    tilt = [np.radians(30.0), np.radians(70.0)]
+    path = np.array([[0.0, 0.0, 0.0, np.sin(t), 0.0, -np.cos(t)] for t in tilt])
+    args = argparse.Namespace(radius=0.05, planarity=0.3, max_angle=60.0)
+    result = script.reoriented(path, scan, cKDTree(scan), args)
+    assert np.allclose(result[0, 3:], [0.0, 0.0, -1.0], atol=1e-9)  # towards the surface
+    assert np.allclose(result[1], path[1])
+    assert np.allclose(result[:, :3], path[:, :3])  # positions never move
