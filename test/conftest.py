@@ -33,6 +33,22 @@ def saved_path():
     return lambda name: np.load(Path(__file__).parent / 'fixtures' / f'{name}.npy')
 
 
+@pytest.fixture(scope='session')
+def script_module():
+    """Return ``load(name)``: ``scripts/NAME.py`` imported as a module."""
+    import importlib.util
+    from pathlib import Path
+
+    def load(name):
+        path = Path(__file__).resolve().parents[1] / 'scripts' / f'{name}.py'
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
+
+
 @pytest.fixture(scope='module')
 def part_points():
     """Return a procedural cuboid's surface sample (3000, 3) in metres (the ROS tests' part)."""

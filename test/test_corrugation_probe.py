@@ -1,23 +1,16 @@
 """``scripts/corrugation_probe.py`` on real procedural containers and a scanned plane."""
 import argparse
-import importlib.util
-from pathlib import Path
 
 from foldpath_ros.data import generate
 from foldpath_ros.data import paintnet
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / 'scripts' / 'corrugation_probe.py'
-
 
 @pytest.fixture(scope='module')
-def script():
+def script(script_module):
     """Return the script, imported as a module."""
-    spec = importlib.util.spec_from_file_location('corrugation_probe', SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return script_module('corrugation_probe')
 
 
 def test_corrugated_strokes_are_the_walls_whose_directions_swing(script, tmp_path):

@@ -1,6 +1,4 @@
 """``scripts/stroke_breakdown.py`` on real procedural parts and predictions written to disk."""
-import importlib.util
-from pathlib import Path
 
 from foldpath_ros.data import generate
 from foldpath_ros.data import paintnet
@@ -8,16 +6,11 @@ from foldpath_ros.metrics import predictions as layout
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / 'scripts' / 'stroke_breakdown.py'
-
 
 @pytest.fixture(scope='module')
-def script():
+def script(script_module):
     """Return the script, imported as a module."""
-    spec = importlib.util.spec_from_file_location('stroke_breakdown', SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return script_module('stroke_breakdown')
 
 
 @pytest.fixture(scope='module')
