@@ -40,6 +40,8 @@ import numpy as np
 
 def band_share(trajectories):
     """Return (sprayed m, m between the first and last spraying sample) of ``trajectories``."""
+    from foldpath_ros.execution.retime import sprayed_length
+
     sprayed = window = 0.0
     for trajectory in trajectories:
         s, spraying = trajectory.arc_length, trajectory.spraying
@@ -49,7 +51,7 @@ def band_share(trajectories):
         steps = np.diff(s)
         inside = ((s[1:] + s[:-1]) / 2 >= low) & ((s[1:] + s[:-1]) / 2 <= high)
         window += float(steps[inside].sum())
-        sprayed += float(steps[inside & spraying[1:] & spraying[:-1]].sum())
+        sprayed += sprayed_length(trajectory)  # every spraying step lies in the window
     return sprayed, window
 
 

@@ -120,32 +120,23 @@ def reoriented(path, scan, tree, args):
 def run_reorient(args):
     """Print AP of the predictions as scored, then with directions from the scan."""
     from foldpath_ros.data import paintnet
-    from foldpath_ros.data.normalize import Normalization
-    from foldpath_ros.data.surface import sample_surface
-    from foldpath_ros.execution.surface_snap import ScannedSurface, snap_to_surface
-    from foldpath_ros.metrics import ap_dtw
-    from foldpath_ros.metrics.predictions import read_prediction
-    from foldpath_ros.metrics.scoring import SCAN_POINTS, ScoreOptions
+    from foldpath_ros.metrics import ap_dtw, scoring
 
-    options = ScoreOptions()
+    options = scoring.ScoreOptions()
     scale = paintnet.dataset_scale_factor(args.data, [args.category])
     names = paintnet.read_split(args.data, args.category, 'test')[:args.max_samples]
     inputs = {'as scored': [], 'directions from the scan': []}
     confidences = []
     for index, name in enumerate(names):
-        sample = paintnet.read_sample(Path(args.data) / args.category / name)
-        prediction = read_prediction(args.pred, args.category, name)
-        scan = sample_surface(sample.mesh.vertices, sample.mesh.faces, SCAN_POINTS,
-                              np.random.default_rng(index))
-        surface = ScannedSurface(scan)
-        snapped = [snap_to_surface(p, surface, options.surface_snap) for p in prediction.paths]
-        norm = Normalization.for_mesh(sample.mesh.vertices, scale)
-        spacing = options.gt_max_spacing / scale
-        gt = [ap_dtw.densify_path(norm.to_model(p), spacing) for p in sample.paths]
-        for key, paths in (('as scored', snapped), ('directions from the scan', [
-                reoriented(p, scan, surface.tree, args) for p in snapped])):
-            inputs[key].append(([norm.to_model(p) for p in paths], gt))
-        confidences.append(np.asarray(prediction.confidences, dtype=np.float64))
+        # read, snapped, normalised and densified exactly as foldpath score does
+        sample, snapped, norm, pred_norm, gt = scoring._ap_input(
+            args.pred, args.data, args.category, name, index, options, scale)
+        surface = scoring.seeded_scan(sample.mesh, index)  # the scan it snapped onto
+        turned = [norm.to_model(reoriented(p, surface.points, surface.tree, args))
+                  for p in snapped.paths]
+        inputs['as scored'].append((pred_norm, gt))
+        inputs['directions from the scan'].append((turned, gt))
+        confidences.append(np.asarray(snapped.confidences, dtype=np.float64))
     for key, samples in inputs.items():
         summary = ap_dtw.ap_summary(ap_dtw.dataset_fscores(samples, workers=args.workers),
                                     confidences)

@@ -232,12 +232,17 @@ def _executed(smoothed, kept, duplicates, settings):
     return result.trajectories, len(result.dropped)
 
 
-def _snapped(prediction, mesh, index, max_offset):
-    """Return ``prediction`` with its paths snapped onto a seeded scan of ``mesh``."""
+def seeded_scan(mesh, index):
+    """Return the :class:`ScannedSurface` the scoring snaps sample ``index``'s paths onto."""
     from foldpath_ros.data.surface import sample_surface
 
-    scan = sample_surface(mesh.vertices, mesh.faces, SCAN_POINTS, np.random.default_rng(index))
-    surface = ScannedSurface(scan)
+    return ScannedSurface(sample_surface(mesh.vertices, mesh.faces, SCAN_POINTS,
+                                         np.random.default_rng(index)))
+
+
+def _snapped(prediction, mesh, index, max_offset):
+    """Return ``prediction`` with its paths snapped onto a seeded scan of ``mesh``."""
+    surface = seeded_scan(mesh, index)
     return SamplePrediction(paths=[snap_to_surface(path, surface, max_offset)
                                    for path in prediction.paths],
                             confidences=prediction.confidences)
