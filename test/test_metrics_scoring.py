@@ -8,6 +8,7 @@ from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import predictions as layout
 from foldpath_ros.metrics import retrieval
 from foldpath_ros.metrics.scoring import fscore_matrices, ScoreOptions
+from foldpath_ros.model.density import path_lengths
 import numpy as np
 import pytest
 import trimesh
@@ -199,7 +200,7 @@ def test_eval_runs_a_checkpoint_through_the_same_scoring(dataset, tmp_path, tiny
     out = tmp_path / 'eval'
     assert main(['eval', '--checkpoint', str(tiny_checkpoint), '--data', str(dataset),
                  '--out', str(out), '--no-progress', '--no-coverage', '--max-samples', '1',
-                 '--no-figures']) == 0
+                 '--no-figures', '--waypoint-spacing', '0']) == 0
     name = paintnet.read_split(dataset, 'cuboids', 'test')[0]
     written = layout.read_prediction(out / 'predictions', 'cuboids', name)
     assert len(written.paths) == 8 and all(p.shape == (32, 6) for p in written.paths)
@@ -215,14 +216,33 @@ def test_eval_asks_the_network_for_the_waypoints_given(dataset, tmp_path, tiny_c
     common = ['--data', str(dataset), '--no-progress', '--no-coverage', '--max-samples', '1',
               '--no-figures']
     assert main(['eval', '--checkpoint', str(tiny_checkpoint), '--out', str(out),
-                 '--num-waypoints', '75'] + common) == 0
+                 '--num-waypoints', '75', '--waypoint-spacing', '0'] + common) == 0
     name = paintnet.read_split(dataset, 'cuboids', 'test')[0]
     written = layout.read_prediction(out / 'predictions', 'cuboids', name)
     assert all(p.shape == (75, 6) for p in written.paths)  # the checkpoint's own: 32
-    assert json.loads((out / 'report.json').read_text())['settings']['num_waypoints'] == 75
+    settings = json.loads((out / 'report.json').read_text())['settings']
+    assert settings['num_waypoints'] == 75 and settings['waypoint_spacing'] == 0.0
+    # By length: each path at its length over the spacing, +1, never fewer than 32.
+    spaced = tmp_path / 'spaced'
+    lengths = [path_lengths(path) for path in written.paths]  # m
+    spacing = max(lengths) / 100.0
+    assert main(['eval', '--checkpoint', str(tiny_checkpoint), '--out', str(spaced),
+                 '--waypoint-spacing', str(spacing)] + common) == 0
+    by_length = layout.read_prediction(spaced / 'predictions', 'cuboids', name)
+    counts = [len(path) for path in by_length.paths]
+    assert max(counts) >= 100 and min(counts) >= 32
+    for path, count in zip(by_length.paths, counts):
+        assert path_lengths(path) / (count - 1) <= spacing * 1.05
+    np.testing.assert_allclose(by_length.confidences, written.confidences, atol=1e-6)
+    assert json.loads((spaced / 'report.json').read_text())['settings'][
+        'waypoint_spacing'] == pytest.approx(spacing)
     for bad, message in ((['--checkpoint', str(tiny_checkpoint), '--num-waypoints', '1'],
                           'num_waypoints'),
-                         (['--method', 'retrieval', '--num-waypoints', '75'], '--checkpoint')):
+                         (['--checkpoint', str(tiny_checkpoint), '--waypoint-spacing', '-1'],
+                          'waypoint_spacing'),
+                         (['--method', 'retrieval', '--num-waypoints', '75'], '--checkpoint'),
+                         (['--method', 'retrieval', '--waypoint-spacing', '0.01'],
+                          '--checkpoint')):
         assert main(['eval', '--out', str(tmp_path / 'bad')] + bad + common) == 1
         assert message in capsys.readouterr().err
 

@@ -211,10 +211,12 @@ def test_scale_factor_maps_back_to_metres(tmp_path, points, plan):
     """
     Same weights, scale 1.0 m and a cloud twice as big: paths twice as big.
 
-    The low-pass is in metres, so it is doubled too (it then scales with the geometry).
+    The low-pass and the waypoint spacing are in metres, so they are doubled too (they then
+    scale with the geometry).
     """
     doubled_ckpt = write_tiny_checkpoint(tmp_path, name='doubled', scale=1.0)
-    settings = plan.settings.replace(path_smoothing=2 * plan.settings.path_smoothing)
+    settings = plan.settings.replace(path_smoothing=2 * plan.settings.path_smoothing,
+                                     waypoint_spacing=2 * plan.settings.waypoint_spacing)
     doubled = Planner.from_checkpoint(doubled_ckpt, settings=settings).plan(points * 2)
     original, bigger = _by_query(plan), _by_query(doubled)
     # A path retimed only after relaxing (smoothed more) is not the scaled original.
@@ -242,8 +244,9 @@ def test_threshold_and_max_paths_select_by_confidence(planner, points, plan):
 
 
 def test_num_waypoints_setting(planner, points):
-    """num_waypoints changes T of every path."""
-    plan = planner.plan(points, planner.settings.replace(num_waypoints=20, max_paths=2))
+    """num_waypoints changes T of every path (with waypoint_spacing off)."""
+    plan = planner.plan(points, planner.settings.replace(num_waypoints=20, max_paths=2,
+                                                         waypoint_spacing=0.0))
     assert {path.shape for path in plan.paths} == {(20, 6)}
 
 
@@ -281,10 +284,11 @@ def test_plan_command_writes_json_and_png(tmp_path, checkpoint, part, points, ca
         code = cli.main(['plan', '--checkpoint', str(checkpoint), '--input', str(source),
                          '--out', str(out), '--png', str(png), '--threshold', '0.0',
                          '--max-paths', '3', '--surface-snap', '0.02',
-                         '--ensemble-clouds', '2'])
+                         '--ensemble-clouds', '2', '--waypoint-spacing', '0.05'])
         assert code == 0
         document = json.loads(out.read_text())
         assert document['settings']['surface_snap'] == 0.02
+        assert document['settings']['waypoint_spacing'] == 0.05
         assert document['settings']['ensemble_clouds'] == 2
         assert document['num_paths'] == len(document['paths']) <= 3
         first = document['paths'][0]

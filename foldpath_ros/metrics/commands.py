@@ -100,6 +100,14 @@ def register(subparsers):
                           help="waypoints per path asked of the network, as the planner's "
                           "num_waypoints (default: the checkpoint's test_waypoints, the "
                           "paper's 384)")
+    evaluate.add_argument('--waypoint-spacing', type=float, default=None,
+                          help="largest gap (m) between a path's poses: longer paths are "
+                          "asked of the network at more waypoints, as the planner's "
+                          "waypoint_spacing (default: the planner's; 0: every path at "
+                          '--num-waypoints)')
+    evaluate.add_argument('--max-waypoints', type=int, default=None,
+                          help='at most this many poses per path under --waypoint-spacing '
+                          "(default: the planner's max_waypoints)")
     evaluate.set_defaults(func=run_eval)
 
     score = subparsers.add_parser(
@@ -266,14 +274,18 @@ def run_baseline_retrieval(args):
 def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=None,
                        batch_size=4, device='cpu', progress=None, selection=None,
                        model_category='auto', min_probability=0.8, ensemble=1,
-                       num_waypoints=None):
+                       num_waypoints=None, waypoint_spacing=0.0, max_waypoints=None):
     """
     Run a checkpoint on a split and write every query's path in the predictions layout.
 
     Inputs are the data set's normalised clouds (``checkpoint.normalization_scale``, each
     centred as the checkpoint's ``train_config.centre`` says, mesh-vertex mean by default) at
     ``config.num_points`` points; the paths are sampled at
-    ``s = linspace(-1, 1, config.test_waypoints)`` and mapped back to metres.
+    ``s = linspace(-1, 1, num_waypoints)`` (default ``config.test_waypoints``) and mapped
+    back to metres. ``waypoint_spacing`` (m) > 0 samples the paths as the planner's setting
+    of that name does: a batch whose longest path needs more poses for gaps of at most that
+    runs again at that many (at most ``max_waypoints``, default the planner's), and each path
+    is thinned to its own length's count (:mod:`foldpath_ros.model.density`).
 
     ``checkpoint`` may be a model set (``X.set.json``): each sample is then planned by the
     model its selector chooses (``model_category``, ``min_probability`` as the planner's
@@ -297,13 +309,15 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     from foldpath_ros.data.paintnet_dataset import network_batches, PaintNetDataset
     from foldpath_ros.metrics.predictions import write_prediction
     from foldpath_ros.model.checkpoint import load_checkpoint
+    from foldpath_ros.model.density import DEFAULT_MAX_WAYPOINTS, predict_by_length, thin_path
     from foldpath_ros.model.model_set import is_model_set, load_model_set
 
+    max_waypoints = DEFAULT_MAX_WAYPOINTS if max_waypoints is None else max_waypoints
     model_set = load_model_set(checkpoint, device=device) if is_model_set(checkpoint) else None
     loaded = model_set.general if model_set else load_checkpoint(checkpoint, device=device)
     config = loaded.config
-    s = torch.linspace(-1.0, 1.0, int(num_waypoints or config.test_waypoints),
-                       device=device)  # (T,)
+    base = int(num_waypoints or config.test_waypoints)
+    spacing = waypoint_spacing / loaded.normalization_scale  # network units
     # centred and turned as the model was trained (its train_config)
     canonical = loaded.canonical_pose
     count = 0
@@ -318,19 +332,27 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
                                          wrap(batches, total=math.ceil(len(indices) / batch_size),
                                               desc=f'{category}: predicting', unit='batch')):
             points = batch['points'].to(device)  # (B, P, 3)
+            draws = [dataset.clouds(index, range(1, ensemble))
+                     for index in indices[start:start + batch_size]] if ensemble > 1 else None
+            # each run chooses afresh (the same choice): count the choices of the last
+            runs = []
+
+            def predict(s):
+                runs.append({})
+                tally = runs[-1] if selection is not None else None
+                if draws is not None:
+                    return _predict_ensembles(loaded.model, model_set, points, items, draws, s,
+                                              category, tally, model_category,
+                                              min_probability)
+                if model_set is None:
+                    return loaded.model(points, s)
+                return _predict_with_set(model_set, points, s, category, tally,
+                                         model_category, min_probability)
+
             with torch.no_grad():
-                if ensemble > 1:
-                    draws = [dataset.clouds(index, range(1, ensemble))
-                             for index in indices[start:start + batch_size]]
-                    poses, confidences = _predict_ensembles(
-                        loaded.model, model_set, points, items, draws, s, category, selection,
-                        model_category, min_probability)
-                elif model_set is None:
-                    poses, confidences = loaded.model(points, s)
-                else:
-                    poses, confidences = _predict_with_set(
-                        model_set, points, s, category, selection, model_category,
-                        min_probability)
+                poses, confidences = predict_by_length(predict, base, spacing, max_waypoints,
+                                                       device)
+            _add_choices(selection, runs[-1])
             poses = poses.double().cpu().numpy()  # (B, N, T, 6) normalised
             confidences = confidences.double().cpu().numpy()  # (B, N)
             for b, name in enumerate(batch['name']):
@@ -338,10 +360,21 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
                 sample_poses = poses[b]  # (N, T, 6) normalised, network frame
                 if canonical:
                     sample_poses = from_canonical(sample_poses, items[b]['rotation'])
-                paths = [norm.to_metres(path) for path in sample_poses]  # N x (T, 6) metres
+                paths = [thin_path(norm.to_metres(path), base, waypoint_spacing)
+                         for path in sample_poses]  # N x (T_i, 6) metres
                 write_prediction(out, category, name, paths, confidences[b])
                 count += 1
     return count
+
+
+def _add_choices(selection, tally):
+    """Add one run's model choices ``tally`` to ``selection`` (both ``{true: {model: n}}``)."""
+    if selection is None:
+        return
+    for true, row in tally.items():
+        total = selection.setdefault(true, {})
+        for name, number in row.items():
+            total[name] = total.get(name, 0) + number
 
 
 def _predict_ensembles(model, model_set, points, items, draws, s, true_category, selection,
@@ -405,9 +438,11 @@ def run_eval(args):
     pred_dir = Path(args.save_predictions or Path(args.out) / 'predictions')
     progress = _progress(args)
     if args.method == 'retrieval':
-        if args.num_waypoints is not None:
-            raise ValueError('--num-waypoints asks the network for its paths: it needs '
-                             '--checkpoint (the retrieval baseline copies training paths)')
+        for option in ('num_waypoints', 'waypoint_spacing', 'max_waypoints'):
+            if getattr(args, option) is not None:
+                raise ValueError(f"--{option.replace('_', '-')} asks the network for its "
+                                 'paths: it needs --checkpoint (the retrieval baseline copies '
+                                 'training paths)')
         count = _write_retrieval(args.data, pred_dir, args.split, categories,
                                  args.max_samples, progress)
         method, extra = 'retrieval', {'method': 'retrieval'}
@@ -419,17 +454,22 @@ def run_eval(args):
             {} if args.category_min_probability is None
             else {'category_min_probability': args.category_min_probability}), **(
             {} if args.ensemble is None else {'ensemble_clouds': args.ensemble}), **(
-            {} if args.num_waypoints is None else {'num_waypoints': args.num_waypoints}))
+            {} if args.num_waypoints is None else {'num_waypoints': args.num_waypoints}), **{
+            name: getattr(args, name) for name in ('waypoint_spacing', 'max_waypoints')
+            if getattr(args, name) is not None})
         selection = {}
         count = predict_checkpoint(args.checkpoint, args.data, args.split, categories,
                                    pred_dir, args.max_samples, args.batch_size, args.device,
                                    progress, selection, settings.category,
                                    settings.category_min_probability, settings.ensemble_clouds,
-                                   settings.num_waypoints)
+                                   settings.num_waypoints, settings.waypoint_spacing,
+                                   settings.max_waypoints)
         name = Path(args.checkpoint).name
         method = name[:-len(SUFFIX)] + '_set' if is_model_set(name) else Path(name).stem
         extra = {'checkpoint': str(args.checkpoint), 'ensemble': settings.ensemble_clouds,
-                 'num_waypoints': settings.num_waypoints}
+                 'num_waypoints': settings.num_waypoints,
+                 'waypoint_spacing': settings.waypoint_spacing,
+                 'max_waypoints': settings.max_waypoints}
         if selection:
             right = sum(row.get(true, 0) for true, row in selection.items())
             extra.update(model_category=settings.category,

@@ -49,6 +49,10 @@ def register(subparsers):
                            "calibrated confidences keep the expert's number of paths per part "
                            'at 0.5 on the fitting parts; its shift is then moved so that '
                            'exactly that many reach 0.5')
+    calibrate.add_argument('--waypoint-spacing', type=float, default=None,
+                           help="largest gap (m) between a path's poses, longer paths asked of "
+                           "the network at more waypoints, as the planner's waypoint_spacing "
+                           "(default: the planner's; 0: every path at test_waypoints)")
     calibrate.add_argument('--out', required=True, help='calibrated checkpoint to write')
     calibrate.set_defaults(func=run_calibrate)
 
@@ -211,6 +215,7 @@ def run_calibrate(args):
     from foldpath_ros.metrics.commands import predict_checkpoint
     from foldpath_ros.metrics.scoring import fscore_matrices, ScoreOptions
     from foldpath_ros.model.checkpoint import load_checkpoint, save_checkpoint
+    from foldpath_ros.planner.settings import PlannerSettings
 
     from .calibration import fit_calibration, fold_into_head
     from .model_set import is_model_set
@@ -221,13 +226,15 @@ def run_calibrate(args):
     tau = _tau_option(args.tau)
     if args.max_samples < 1:
         raise ValueError('--max-samples must be at least 1')
+    spacing = PlannerSettings(**({} if args.waypoint_spacing is None else {
+        'waypoint_spacing': args.waypoint_spacing})).waypoint_spacing
     loaded = load_checkpoint(args.checkpoint)
     categories = list(args.categories or loaded.categories)
     fscores, confidences, duplicates = [], [], []
     options = ScoreOptions(max_samples=args.max_samples)
     with tempfile.TemporaryDirectory() as predictions:
         predict_checkpoint(args.checkpoint, args.data, args.split, categories, predictions,
-                           max_samples=args.max_samples)
+                           max_samples=args.max_samples, waypoint_spacing=spacing)
         for category in categories:
             matrices, values, flags = fscore_matrices(predictions, args.data, category,
                                                       args.split, options, with_duplicates=True)
@@ -236,7 +243,8 @@ def run_calibrate(args):
             duplicates += flags
     fit = fit_calibration(fscores, confidences, tau, duplicates)
     summary = dict(fit, tau_option=args.tau, data=str(args.data), split=args.split,
-                   categories=categories, calibrated_from=str(args.checkpoint))
+                   categories=categories, calibrated_from=str(args.checkpoint),
+                   waypoint_spacing=spacing)
     if 'confidence_calibration' in loaded.metadata:  # calibrating a calibrated model: keep it
         summary['previous'] = loaded.metadata['confidence_calibration']
     a, b = fit['scale'], fit['shift']

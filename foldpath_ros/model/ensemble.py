@@ -58,7 +58,17 @@ def predict_ensemble(model, clouds, s, confidence_threshold=None, trim=DEFAULT_T
     """
     if clouds.dim() != 3 or clouds.shape[0] < 1:
         raise ValueError(f'clouds must have shape [K, P, 3], got {list(clouds.shape)}')
-    prototypes = model.prototypes(clouds)  # (K, N, C)
+    return decode_ensemble(model, model.prototypes(clouds), s, confidence_threshold, trim)
+
+
+@torch.no_grad()
+def decode_ensemble(model, prototypes, s, confidence_threshold=None, trim=DEFAULT_TRIM):
+    """
+    Return :func:`predict_ensemble`'s result from the members' prototypes [K, N, C].
+
+    For a caller that samples the same paths at more than one ``s`` (``model.density``): the
+    encoder and decoder then run once per member.
+    """
     member_confidences = model.confidence_head(prototypes).sigmoid()  # (K, N)
     members, queries, width = prototypes.shape
     steps = s.shape[-1]

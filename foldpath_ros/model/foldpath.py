@@ -224,7 +224,20 @@ class FoldPath(nn.Module):
         NaN (``Prediction.kept`` is False for them).
         """
         self._check_inputs(points, s)
-        prototypes = self.prototypes(points)  # (B, N, C)
+        return self.decode(self.prototypes(points), s, confidence_threshold)
+
+    @torch.no_grad()
+    def decode(self, prototypes, s, confidence_threshold=None):
+        """
+        Return :meth:`predict`'s :class:`Prediction` from the prototypes [B, N, C] it computes.
+
+        For a caller that samples the same paths at more than one ``s`` (``model.density``):
+        the encoder and decoder then run once.
+        """
+        if s.dim() not in (1, 2) or s.shape[-1] == 0 or (
+                s.dim() == 2 and s.shape[0] != prototypes.shape[0]):
+            raise ValueError(f's must have shape [T] or [B={prototypes.shape[0]}, T], '
+                             f'got {list(s.shape)}')
         confidences = self.confidence_head(prototypes).sigmoid()  # (B, N)
         if confidence_threshold is None:
             return Prediction(self.head(prototypes, s), confidences)

@@ -12,10 +12,13 @@ The planner core: a point cloud in metres in, ordered and retimed spray paths ou
    (DESIGN §3: ``normalised = (x - centre) / scale``; directions unchanged).
 3. farthest-point-sample ``input_points`` points (the model package's FPS).
 4. run the network at ``num_waypoints`` values of ``s`` equispaced in [-1, 1], skipping the
-   path head for queries under ``confidence_threshold``. A model set (``X.set.json``,
-   :mod:`foldpath_ros.model.model_set`) first chooses which of its models runs: the
-   specialist of the category its selector reads from the cloud, or the general model when
-   the selector is unsure (``category``, ``category_min_probability``).
+   path head for queries under ``confidence_threshold``; where a kept path is longer than
+   ``waypoint_spacing`` allows at that count, run it again at the count its length needs
+   (:mod:`foldpath_ros.model.density`; each path is thinned to its own count in step 6).
+   A model set (``X.set.json``, :mod:`foldpath_ros.model.model_set`) first chooses which
+   of its models runs: the specialist of the category its selector reads from the cloud,
+   or the general model when the selector is unsure (``category``,
+   ``category_min_probability``).
 5. keep paths with confidence >= threshold, at most ``max_paths``, highest confidence first.
 6. map them back to metres in the cloud's frame, move each deposition point along its spray
    direction onto the cloud's surface (``surface_snap`` m at most) and low-pass filter each
@@ -311,7 +314,8 @@ class Planner:
 
         from foldpath_ros.execution import estimate_cell_time, order_and_retime
         from foldpath_ros.execution import spare_duplicates, suppress_duplicates
-        from foldpath_ros.model.ensemble import predict_ensemble
+        from foldpath_ros.model.density import predict_by_length
+        from foldpath_ros.model.ensemble import decode_ensemble
 
         settings = self.resolved(settings)
         workers = settings.workers()
@@ -326,14 +330,19 @@ class Planner:
         cloud, frame, sampled = self.network_input(cloud, settings, clock,
                                                    settings.ensemble_clouds)
         with torch.inference_mode():
-            s = torch.linspace(-1.0, 1.0, settings.num_waypoints, device=self.device)  # (T,)
             choice = self.choose_model(sampled[:1], settings)
-            if len(sampled) > 1:
-                poses, confidences = predict_ensemble(
-                    choice.model, sampled, s, confidence_threshold=settings.confidence_threshold)
-            else:
-                poses, confidences = choice.model.predict(
-                    sampled, s, confidence_threshold=settings.confidence_threshold)
+            prototypes = choice.model.prototypes(sampled)  # (K, N, C), once for every s
+            threshold = settings.confidence_threshold
+
+            def predict(s):
+                if len(sampled) > 1:
+                    return decode_ensemble(choice.model, prototypes, s, threshold)
+                return choice.model.decode(prototypes, s, threshold)
+
+            # (1, N, T, 6): T = num_waypoints, or more where a kept path's length needs it
+            poses, confidences = predict_by_length(
+                predict, settings.num_waypoints, settings.waypoint_spacing / frame.scale,
+                settings.max_waypoints, self.device)
             poses = poses[0].float().cpu().numpy()  # (N, T, 6)
             confidences = confidences[0].float().cpu().numpy()  # (N,)
         clock.lap('network')

@@ -17,6 +17,7 @@ from foldpath_ros.data.canonical import canonical_yaw, from_canonical, rotation_
 from foldpath_ros.data.normalize import Normalization
 from foldpath_ros.execution import smooth_path
 from foldpath_ros.execution.surface_snap import ScannedSurface, snap_to_surface
+from foldpath_ros.model.density import thin_path
 import numpy as np
 
 
@@ -83,13 +84,17 @@ def candidate_paths(poses, confidences, frame, settings, cloud=None):
     (``smooth_path``).
 
     ``settings`` (a ``PlannerSettings``) gives ``confidence_threshold``, ``max_paths``,
-    ``surface_snap`` and ``path_smoothing``; ``frame`` the :class:`NetworkFrame` the network
+    ``num_waypoints`` and ``waypoint_spacing`` (each path thinned to the poses its length
+    needs, :func:`~foldpath_ros.model.density.thin_path`), ``surface_snap`` and
+    ``path_smoothing``; ``frame`` the :class:`NetworkFrame` the network
     saw; ``cloud`` ``(M, 3)`` metres the scanned surface the deposition points are snapped to
     (None: not snapped).
     """
     keep = select_queries(poses, confidences, settings.confidence_threshold,
                           settings.max_paths)
-    paths = [frame.to_cloud(poses[query]) for query in keep]
+    # each path at the poses its length needs (model.density; all of them when spacing is 0)
+    paths = [thin_path(frame.to_cloud(poses[query]), settings.num_waypoints,
+                       settings.waypoint_spacing) for query in keep]
     if cloud is not None and settings.surface_snap > 0 and paths:
         surface = ScannedSurface(cloud)
         paths = [snap_to_surface(path, surface, settings.surface_snap) for path in paths]

@@ -19,6 +19,7 @@ from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
                                                 DEFAULT_DUPLICATE_OVERLAP)
 from foldpath_ros.execution.surface_snap import DEFAULT_MAX_OFFSET
+from foldpath_ros.model.density import DEFAULT_MAX_WAYPOINTS, DEFAULT_SPACING
 
 #: The planner's trajectory sample period (s): 100 Hz. RetimeLimits' own default (4 ms) is a
 #: robot controller's period; the planner publishes every plan's trajectories, and 10 ms
@@ -52,6 +53,14 @@ class PlannerSettings:
     num_waypoints: int = setting(
         None, "Waypoints per path asked of the network (default: the checkpoint's "
         'test_waypoints)', 2, 10_000, kind='int')
+    waypoint_spacing: float = setting(
+        DEFAULT_SPACING, 'Largest gap between consecutive network poses of a path (m): a path '
+        'longer than (num_waypoints - 1) times this is asked of the network again at its '
+        'length over this, +1 (at most max_waypoints; 0: every path at num_waypoints)',
+        0.0, 10.0)
+    max_waypoints: int = setting(
+        DEFAULT_MAX_WAYPOINTS, 'At most this many network poses per path under '
+        'waypoint_spacing', 2, 100_000)
     input_points: int = setting(
         None, "Points the cloud is farthest-point-sampled to (default: the model's training "
         'size)', 1, kind='int')

@@ -101,7 +101,8 @@ LIMIT_PARAMETERS = ('spray_speed', 'max_acceleration', 'max_jerk', 'max_angular_
 #: Parameters that map onto PlannerSettings (``PlannerSettings.replace`` names).
 SETTINGS_PARAMETERS = (
     'category', 'category_min_probability', 'confidence_threshold', 'max_paths',
-    'num_waypoints', 'input_points', 'ensemble_clouds') + LIMIT_PARAMETERS + (
+    'num_waypoints', 'waypoint_spacing', 'max_waypoints', 'input_points',
+    'ensemble_clouds') + LIMIT_PARAMETERS + (
     'surface_snap', 'path_smoothing', 'retime_workers', 'duplicate_distance',
     'duplicate_overlap', 'retime_path_budget', 'retime_plan_budget', 'relax_retime')
 #: The node's own parameters (NodeOptions fields).
@@ -111,7 +112,8 @@ READ_ONLY = ('model_path', 'device', 'input_points', 'max_cloud_points', 'cloud_
 #: Parameter order in ``--help`` and the descriptors.
 ORDER = ('model_path', 'device', 'input_points', 'max_cloud_points', 'cloud_reliability',
          'category', 'category_min_probability', 'confidence_threshold', 'max_paths',
-         'num_waypoints', 'ensemble_clouds', 'auto_plan', 'frame_id', 'nozzle_axis',
+         'num_waypoints', 'waypoint_spacing', 'max_waypoints', 'ensemble_clouds',
+         'auto_plan', 'frame_id', 'nozzle_axis',
          'tcp_standoff') + LIMIT_PARAMETERS + (
          'surface_snap', 'path_smoothing', 'duplicate_distance', 'duplicate_overlap',
          'retime_path_budget', 'retime_plan_budget', 'relax_retime', 'retime_workers',
