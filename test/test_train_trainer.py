@@ -579,6 +579,13 @@ def test_init_with_another_query_count_keeps_the_trained_queries(tmp_path):
     # Only the query count may differ; a second difference is refused, naming both.
     with pytest.raises(ValueError, match='architecture differs .*num_queries, width'):
         started('both', num_queries=7, width=16)
+    # The cloud's size may differ too (no weight depends on it): every weight is taken.
+    denser = started('denser', num_points=2 * TINY['num_points'])
+    for name, value in denser.model.state_dict().items():
+        torch.testing.assert_close(value, trained[name], rtol=0, atol=0)
+    assert denser.init_from['num_points'] == TINY['num_points']
+    with pytest.raises(ValueError, match='architecture differs .*num_points, width'):
+        started('denser_wider', num_points=2 * TINY['num_points'], width=16)
 
 
 def test_canonical_pose_turns_training_and_heldout_items(tmp_path):

@@ -45,6 +45,9 @@ def step_generator(seed, step, salt=0):
 QUERIES = 'decoder.queries'
 # Spread of a grown query around the trained query it copies, relative to the queries' std.
 QUERY_COPY_NOISE = 0.1
+#: Model fields a warm start may change: no weight's shape depends on the cloud's size, and
+#: the learned queries are resized.
+WARM_START_FREE = ('num_points', 'num_queries')
 
 
 def resized_queries(queries, count, seed):
@@ -208,16 +211,16 @@ class Trainer:
             self.net = DistributedDataParallel(
                 self.net, device_ids=None if self.dist.device == 'cpu' else [self.dist.device])
 
-    def _load_weights(self, path, what, same_scale, other_query_count=False):
+    def _load_weights(self, path, what, same_scale, warm_start=False):
         """
         Load checkpoint ``path`` into ``self.model``; return its LoadedCheckpoint.
 
         One loader for warm starts and resumes: ``foldpath_ros.model.checkpoint``'s (strict
         weights, shapes and dtypes checked). Another architecture is refused, naming the
         fields that differ, and so is another normalisation scale when ``same_scale``;
-        ``what`` starts the error messages. With ``other_query_count`` (warm starts) a
-        checkpoint that differs only in ``num_queries`` is taken, its learned queries resized
-        by :func:`resized_queries`.
+        ``what`` starts the error messages. A ``warm_start`` may differ in
+        :data:`WARM_START_FREE`: ``num_points`` (no weight depends on the cloud's size) and
+        ``num_queries`` (the learned queries resized by :func:`resized_queries`).
         """
         from foldpath_ros.model.checkpoint import load_checkpoint
         from foldpath_ros.model.config import model_config_to_dict
@@ -227,7 +230,7 @@ class Trainer:
             loaded.config)
         differ = sorted(key for key in set(ours) | set(theirs)
                         if ours.get(key) != theirs.get(key))
-        if differ and not (other_query_count and differ == ['num_queries']):
+        if set(differ) - set(WARM_START_FREE if warm_start else ()):
             raise ValueError(f'{what}: its architecture differs from this run in '
                              f'{", ".join(differ)}')
         if same_scale and not math.isclose(loaded.normalization_scale,
@@ -236,7 +239,7 @@ class Trainer:
                              f'differs from this run, {self.normalization_scale} (the weights are '
                              'tied to it)')
         state = loaded.model.state_dict()
-        if differ:
+        if 'num_queries' in differ:
             state[QUERIES] = resized_queries(state[QUERIES], self.model_config.num_queries,
                                              self.config.seed)
         self.model.load_state_dict(state)
@@ -244,11 +247,12 @@ class Trainer:
 
     def _warm_start(self, path):
         """Start from the weights of checkpoint ``path`` (same architecture and scale)."""
-        loaded = self._load_weights(path, f'--init {path}', same_scale=True,
-                                    other_query_count=True)
+        loaded = self._load_weights(path, f'--init {path}', same_scale=True, warm_start=True)
         self.init_from = {'path': str(path),
                           'samples_seen': loaded.metadata.get('samples_seen'),
                           'step': loaded.metadata.get('step')}
+        if loaded.config.num_points != self.model_config.num_points:
+            self.init_from['num_points'] = loaded.config.num_points
         if loaded.config.num_queries != self.model_config.num_queries:
             self.init_from['num_queries'] = loaded.config.num_queries
             if self.dist.is_main:
