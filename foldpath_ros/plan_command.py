@@ -38,9 +38,12 @@ def register(subparsers):
     parser.add_argument('--num-waypoints', type=int, default=None,
                         help="waypoints per path (default: the checkpoint's test_waypoints)")
     parser.add_argument('--waypoint-spacing', type=float, default=None,
-                        help="largest gap between a path's network poses, m: longer paths are "
-                        'asked of the network at more waypoints (default 0.02; 0: every path '
-                        'at --num-waypoints)')
+                        help="largest mean gap between a path's network poses, m: longer "
+                        'paths are asked of the network at more waypoints (default 0.02; 0: '
+                        'every path at --num-waypoints)')
+    parser.add_argument('--max-waypoints', type=int, default=None,
+                        help='at most this many network poses per path under '
+                        '--waypoint-spacing (default 4096)')
     parser.add_argument('--spray-speed', type=float, default=None, help='m/s (default 0.3)')
     parser.add_argument('--control-period', type=float, default=None,
                         help='trajectory sample period, s (default 0.01)')
@@ -80,6 +83,7 @@ def plan_command(args):
     changes = {key: value for key, value in (
         ('confidence_threshold', args.threshold), ('max_paths', args.max_paths),
         ('num_waypoints', args.num_waypoints), ('waypoint_spacing', args.waypoint_spacing),
+        ('max_waypoints', args.max_waypoints),
         ('spray_speed', args.spray_speed),
         ('control_period', args.control_period), ('path_smoothing', args.path_smoothing),
         ('surface_snap', args.surface_snap), ('retime_workers', args.retime_workers),

@@ -123,7 +123,7 @@ def test_greedy_matching_counts_a_duplicate_as_false():
 
 
 @pytest.mark.slow
-def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path):
+def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path, capsys):
     """``foldpath calibrate`` on the shipped cuboids model: same paths, monotone confidences."""
     import torch
 
@@ -150,6 +150,7 @@ def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path):
     assert abs(counts[f"{fit['tau']:g}"] - fit['expert_paths_per_part']) == min(
         abs(count - fit['expert_paths_per_part']) for count in counts.values())
     assert fit['expert_paths_per_part'] == pytest.approx(5.0, abs=1.0)
+    assert fit['waypoint_spacing'] == 0.02  # fitted on paths sampled as the planner samples them
     assert record['train_config'] == load_checkpoint(shipped).metadata['train_config']
     before, after = load_checkpoint(shipped).model, load_checkpoint(out).model
     points = torch.rand(1, before.config.num_points, 3) * 2 - 1
@@ -166,6 +167,8 @@ def test_calibrate_command_keeps_ranking_and_records_its_fit(tmp_path):
     # A model set and nonsense arguments are clear errors.
     assert main(['calibrate', '--checkpoint', str(REPO / 'models' / 'foldpath_small.set.json'),
                  '--data', str(data), '--out', str(tmp_path / 'x')]) == 1
-    for tau in ('0', 'strict'):
-        assert main(['calibrate', '--checkpoint', str(shipped), '--data', str(data), '--tau',
-                     tau, '--out', str(tmp_path / 'x')]) == 1
+    for bad, message in ((['--tau', '0'], 'tau'), (['--tau', 'strict'], 'tau'),
+                         (['--waypoint-spacing', '-0.01'], 'waypoint_spacing')):
+        assert main(['calibrate', '--checkpoint', str(shipped), '--data', str(data),
+                     '--out', str(tmp_path / 'x')] + bad) == 1
+        assert message in capsys.readouterr().err

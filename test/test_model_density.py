@@ -27,24 +27,31 @@ def test_lengths_and_counts():
     paths = np.stack([_line(1.0, 11), _line(3.0, 11)])  # (2, 11, 6)
     np.testing.assert_allclose(path_lengths(paths), [1.0, 3.0])
     np.testing.assert_allclose(path_lengths(torch.from_numpy(paths)).numpy(), [1.0, 3.0])
-    assert needed_waypoints(3.0, 0.01) == 301
+    assert needed_waypoints(3.0, 0.01, 4096) == 301
+    assert needed_waypoints(3.0, 1e-320, 4096) == 4096  # a ratio past any integer: the cap
     assert dense_count([1.0, np.nan, 3.0], 100, 0.01, 4096) == 301
     assert dense_count([1.0, 3.0], 100, 0.01, 200) == 200  # capped
     assert dense_count([0.5], 100, 0.01, 4096) == 100  # short enough at the base count
     assert dense_count([np.nan], 100, 0.01, 4096) == 100  # no path head ran
     assert dense_count([3.0], 100, 0.0, 4096) == 100  # spacing 0: off
+    assert dense_count([3.0], 100, 0.01, 50) == 100  # a cap below the base: the base
 
 
 def test_thin_path_keeps_the_ends_and_its_own_count():
-    """Evenly in s, ends kept, gaps at most the spacing on an evenly sampled line."""
-    dense = _line(10.0, 1001)
+    """Evenly in s, ends kept, mean gap within the spacing on an evenly sampled line."""
+    dense = _line(10.0, 1001)  # 1 cm steps
     thinned = thin_path(dense, 100, 0.05)
-    assert len(thinned) == 201
+    assert len(thinned) == 201  # every 5th
     np.testing.assert_array_equal(thinned[[0, -1]], dense[[0, -1]])
-    assert np.diff(thinned[:, 0]).max() <= 0.05 + 1e-12
+    for spacing in (0.0125, 0.03, 0.05, 0.07, 0.2):  # counts that do not divide 1000 too
+        path = thin_path(dense, 20, spacing)
+        gaps = np.diff(path[:, 0])
+        assert len(path) == int(np.ceil(path_lengths(dense) / spacing)) + 1
+        assert gaps.mean() <= spacing + 1e-12 and gaps.min() > 0
+        assert gaps.max() <= 2 * spacing  # a rounded index is at most one row off
     assert len(thin_path(dense, 400, 0.05)) == 400  # never fewer than the base count
     assert thin_path(dense, 100, 0.0) is dense  # off
-    assert len(thin_path(dense, 100, 0.001)) == 1001  # needs more than it has: all of it
+    assert thin_path(dense, 100, 0.001) is dense  # needs more than it has: all of it
     short = _line(0.1, 100)
     assert thin_path(short, 100, 0.05) is short  # at the base count already
 
@@ -84,11 +91,12 @@ def test_predict_by_length_is_the_network_at_the_count_needed(network):
     torch.testing.assert_close(same, coarse, equal_nan=True)
 
 
-def test_plan_paths_are_as_dense_as_the_spacing_asks(tiny_checkpoint, part_points):
+@pytest.mark.parametrize('clouds', [1, 2])
+def test_plan_paths_are_as_dense_as_the_spacing_asks(tiny_checkpoint, part_points, clouds):
     """Each raw path (no snap, no low-pass) has mean gaps within waypoint_spacing."""
     planner = Planner.from_checkpoint(tiny_checkpoint)
     settings = PlannerSettings(confidence_threshold=0.0, max_paths=4, surface_snap=0.0,
-                               path_smoothing=0.0, ensemble_clouds=2, retime_workers=1)
+                               path_smoothing=0.0, ensemble_clouds=clouds, retime_workers=1)
     base = planner.resolved(settings).num_waypoints
     coarse = planner.plan(part_points, settings.replace(waypoint_spacing=0.0))
     assert {len(path) for path in coarse.paths} == {base}
@@ -106,6 +114,9 @@ def test_plan_paths_are_as_dense_as_the_spacing_asks(tiny_checkpoint, part_point
     capped = planner.plan(part_points, settings.replace(waypoint_spacing=spacing,
                                                         max_waypoints=base + 5))
     assert max(len(path) for path in capped.paths) <= base + 5
+    below = planner.plan(part_points, settings.replace(waypoint_spacing=spacing,
+                                                       max_waypoints=base // 2))
+    assert {len(path) for path in below.paths} == {base}  # never fewer than num_waypoints
 
 
 @pytest.mark.parametrize('field, value, message', [

@@ -184,8 +184,10 @@ def test_model_set_and_eval_commands_end_to_end(tmp_path):
     fit = json.loads(out.read_text())['selector']['fit']
     assert sum(fit['samples'].values()) == 2 * 3 * 4  # 2 categories x 3 clouds x 4 train parts
     report = tmp_path / 'report'
+    # A spacing every path is longer than: each batch runs twice, each part counted once.
     assert main(['eval', '--checkpoint', str(out), '--data', str(data), '--no-coverage',
-                 '--no-figures', '--no-progress', '--out', str(report)]) == 0
+                 '--no-figures', '--no-progress', '--waypoint-spacing', '1e-4',
+                 '--max-waypoints', '64', '--out', str(report)]) == 0
     settings = json.loads((report / 'report.json').read_text())['settings']
     choices = settings['model_choices']
     assert set(choices) == {'cuboids', 'windows'}

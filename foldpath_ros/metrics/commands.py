@@ -101,7 +101,7 @@ def register(subparsers):
                           "num_waypoints (default: the checkpoint's test_waypoints, the "
                           "paper's 384)")
     evaluate.add_argument('--waypoint-spacing', type=float, default=None,
-                          help="largest gap (m) between a path's poses: longer paths are "
+                          help="largest mean gap (m) between a path's poses: longer paths are "
                           "asked of the network at more waypoints, as the planner's "
                           "waypoint_spacing (default: the planner's; 0: every path at "
                           '--num-waypoints)')
@@ -283,9 +283,11 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     ``config.num_points`` points; the paths are sampled at
     ``s = linspace(-1, 1, num_waypoints)`` (default ``config.test_waypoints``) and mapped
     back to metres. ``waypoint_spacing`` (m) > 0 samples the paths as the planner's setting
-    of that name does: a batch whose longest path needs more poses for gaps of at most that
-    runs again at that many (at most ``max_waypoints``, default the planner's), and each path
-    is thinned to its own length's count (:mod:`foldpath_ros.model.density`).
+    of that name does (the default 0 does not: ``foldpath eval`` and ``calibrate`` pass the
+    planner's): a batch whose longest path (of every query: none is left out by confidence
+    here) needs more poses for a mean gap of at most that runs again at that many (at most
+    ``max_waypoints``, default the planner's), and each path is thinned to its own length's
+    count (:mod:`foldpath_ros.model.density`).
 
     ``checkpoint`` may be a model set (``X.set.json``): each sample is then planned by the
     model its selector chooses (``model_category``, ``min_probability`` as the planner's

@@ -50,9 +50,10 @@ def register(subparsers):
                            'at 0.5 on the fitting parts; its shift is then moved so that '
                            'exactly that many reach 0.5')
     calibrate.add_argument('--waypoint-spacing', type=float, default=None,
-                           help="largest gap (m) between a path's poses, longer paths asked of "
-                           "the network at more waypoints, as the planner's waypoint_spacing "
-                           "(default: the planner's; 0: every path at test_waypoints)")
+                           help="largest mean gap (m) between a path's poses, longer paths "
+                           "asked of the network at more waypoints, as the planner's "
+                           "waypoint_spacing (default: the planner's; 0: every path at "
+                           'test_waypoints)')
     calibrate.add_argument('--out', required=True, help='calibrated checkpoint to write')
     calibrate.set_defaults(func=run_calibrate)
 

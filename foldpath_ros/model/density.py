@@ -8,7 +8,8 @@ is 2.0-3.6 cm and its GT is densified to 1 cm: a GT point between two poses then
 want of a pose, not because the path is wrong (issue 12, twenty-seventh session: containers'
 AP_DTW 29.3 at 384 against 32.2 at 1,536).
 
-``waypoint_spacing`` asks for at most that gap between consecutive poses.
+``waypoint_spacing`` asks for at most that mean gap between consecutive poses (``s`` is not
+arc length, so single gaps may be longer where the network moves faster along ``s``).
 :func:`predict_by_length` runs the network at the base count first; when a path it kept is
 longer than ``(base - 1) x spacing`` it runs again at the count the longest of them needs
 (at most ``max_waypoints``), and :func:`thin_path` then takes each path down to its own
@@ -19,8 +20,8 @@ import math
 
 import numpy as np
 
-#: Default largest gap between consecutive poses of a network path (m): half the smallest
-#: position threshold of the metric at the procedural scales (2.0 cm on cuboids).
+#: Default spacing (m): the smallest position threshold of the metric at the procedural
+#: scales (2.0 cm on cuboids), so that a point between two poses is at most 1 cm from one.
 DEFAULT_SPACING = 0.02
 #: Default cap on the poses of one path (a 78 m container stroke at 2 cm needs 3,900).
 DEFAULT_MAX_WAYPOINTS = 4096
@@ -38,9 +39,15 @@ def path_lengths(poses):
     return poses[..., :3].diff(dim=-2).norm(dim=-1).sum(-1)
 
 
-def needed_waypoints(length, spacing):
-    """Return the poses a path of ``length`` needs for gaps of at most ``spacing`` (same units)."""
-    return int(math.ceil(float(length) / spacing)) + 1
+def needed_waypoints(length, spacing, maximum):
+    """
+    Return the poses a path of ``length`` needs for a mean gap of at most ``spacing``.
+
+    ``ceil(length / spacing) + 1``, at most ``maximum`` (which also bounds a ratio too large
+    for an integer); same units for ``length`` and ``spacing`` > 0.
+    """
+    steps = float(length) / spacing
+    return int(maximum) if not steps < maximum - 1 else int(math.ceil(steps)) + 1
 
 
 def dense_count(lengths, base, spacing, maximum):
@@ -53,20 +60,24 @@ def dense_count(lengths, base, spacing, maximum):
     lengths = lengths[np.isfinite(lengths)]
     if not spacing > 0 or not len(lengths):
         return int(base)
-    return int(max(base, min(maximum, needed_waypoints(lengths.max(), spacing))))
+    return int(max(base, needed_waypoints(lengths.max(), spacing, maximum)))
 
 
 def thin_path(path, base, spacing):
     """
     Return ``path`` ``(T, 6)`` down to the poses its own length needs, evenly in ``s``.
 
-    ``max(base, ceil(L / spacing) + 1)`` rows (all ``T`` when that is more), the two ends
-    always kept; ``spacing`` 0 returns the path unchanged.
+    ``max(base, ceil(L / spacing) + 1)`` rows (all ``T`` when that is more) at the rounded
+    indices of ``linspace(0, T - 1, count)``, the two ends always kept: their mean gap is at
+    most ``spacing``, and consecutive kept rows are ``floor`` or ``ceil`` of
+    ``(T - 1) / (count - 1)`` rows apart (so a single gap may reach up to twice the spacing
+    on a path much shorter than the longest). ``spacing`` 0, or a path already at ``base``
+    poses or fewer, returns it unchanged.
     """
     path = np.asarray(path)
     if not spacing > 0 or len(path) <= base:
         return path
-    count = max(int(base), needed_waypoints(path_lengths(path), spacing))
+    count = max(int(base), needed_waypoints(path_lengths(path), spacing, len(path)))
     if count >= len(path):
         return path
     return path[np.round(np.linspace(0.0, len(path) - 1, count)).astype(int)]

@@ -122,6 +122,12 @@ def build_parts(config):
     return encoder, decoder, head, ConfidenceHead(config.width)
 
 
+def _check_s(s, batch):
+    """Refuse relative positions ``s`` that are not [T] or [``batch``, T] with T >= 1."""
+    if s.dim() not in (1, 2) or s.shape[-1] == 0 or (s.dim() == 2 and s.shape[0] != batch):
+        raise ValueError(f's must have shape [T] or [B={batch}, T], got {list(s.shape)}')
+
+
 class FoldPath(nn.Module):
     """The FoldPath network (or the Path-wise baseline, by ``config.head.kind``)."""
 
@@ -133,17 +139,17 @@ class FoldPath(nn.Module):
         self.config = config
         self.encoder, self.decoder, self.head, self.confidence_head = build_parts(config)
 
-    def _check_inputs(self, points, s):
+    def _check_points(self, points):
         if points.dim() != 3 or points.shape[-1] != 3:
             raise ValueError(f'points must have shape [B, P, 3], got {list(points.shape)}')
         minimum = self.config.encoder.set_abstraction[0].num_centroids
         if points.shape[1] < minimum:
             raise ValueError(f'points has {points.shape[1]} points; this model needs at '
                              f'least {minimum} (it was built for {self.config.num_points})')
-        if s.dim() not in (1, 2) or s.shape[-1] == 0 or (
-                s.dim() == 2 and s.shape[0] != points.shape[0]):
-            raise ValueError(f's must have shape [T] or [B={points.shape[0]}, T], '
-                             f'got {list(s.shape)}')
+
+    def _check_inputs(self, points, s):
+        self._check_points(points)
+        _check_s(s, points.shape[0])
 
     def prototypes(self, points):
         """
@@ -152,6 +158,7 @@ class FoldPath(nn.Module):
         A single cloud without autograd (the planner's case) runs on one torch thread: its
         ops are too small to gain from more (measured 2-3x slower per op on 2 threads).
         """
+        self._check_points(points)
         single = points.shape[0] == 1 and not torch.is_grad_enabled()
         with torch_threads(1) if single else contextlib.nullcontext():
             tokens, token_points = self.encoder(points)  # (B, Z, C), (B, Z, 3)
@@ -234,10 +241,7 @@ class FoldPath(nn.Module):
         For a caller that samples the same paths at more than one ``s`` (``model.density``):
         the encoder and decoder then run once.
         """
-        if s.dim() not in (1, 2) or s.shape[-1] == 0 or (
-                s.dim() == 2 and s.shape[0] != prototypes.shape[0]):
-            raise ValueError(f's must have shape [T] or [B={prototypes.shape[0]}, T], '
-                             f'got {list(s.shape)}')
+        _check_s(s, prototypes.shape[0])
         confidences = self.confidence_head(prototypes).sigmoid()  # (B, N)
         if confidence_threshold is None:
             return Prediction(self.head(prototypes, s), confidences)

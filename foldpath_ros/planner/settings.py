@@ -54,13 +54,13 @@ class PlannerSettings:
         None, "Waypoints per path asked of the network (default: the checkpoint's "
         'test_waypoints)', 2, 10_000, kind='int')
     waypoint_spacing: float = setting(
-        DEFAULT_SPACING, 'Largest gap between consecutive network poses of a path (m): a path '
-        'longer than (num_waypoints - 1) times this is asked of the network again at its '
+        DEFAULT_SPACING, 'Largest mean gap between consecutive network poses of a path (m): a '
+        'path longer than (num_waypoints - 1) times this is asked of the network again at its '
         'length over this, +1 (at most max_waypoints; 0: every path at num_waypoints)',
         0.0, 10.0)
     max_waypoints: int = setting(
         DEFAULT_MAX_WAYPOINTS, 'At most this many network poses per path under '
-        'waypoint_spacing', 2, 100_000)
+        'waypoint_spacing (never fewer than num_waypoints)', 2, 100_000)
     input_points: int = setting(
         None, "Points the cloud is farthest-point-sampled to (default: the model's training "
         'size)', 1, kind='int')
