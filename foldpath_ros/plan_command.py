@@ -12,6 +12,31 @@ from pathlib import Path
 from foldpath_ros.data.part_files import UNIT_SCALE
 
 
+#: The planner settings that say where along ``s`` the network is asked for its paths.
+WAYPOINT_SETTINGS = ('num_waypoints', 'waypoint_spacing', 'max_waypoints')
+
+
+def add_waypoint_arguments(parser):
+    """Add ``--num-waypoints``, ``--waypoint-spacing``, ``--max-waypoints`` (the planner's)."""
+    parser.add_argument('--num-waypoints', type=int, default=None,
+                        help="waypoints per path asked of the network, as the planner's "
+                        "num_waypoints (default: the checkpoint's test_waypoints, the "
+                        "paper's 384)")
+    parser.add_argument('--waypoint-spacing', type=float, default=None,
+                        help="largest mean gap (m) between a path's network poses: longer "
+                        "paths are asked of the network at more waypoints, as the planner's "
+                        'waypoint_spacing (default 0.02; 0: every path at --num-waypoints)')
+    parser.add_argument('--max-waypoints', type=int, default=None,
+                        help='at most this many network poses per path under '
+                        "--waypoint-spacing, as the planner's max_waypoints (default 4096)")
+
+
+def waypoint_changes(args):
+    """Return the :data:`WAYPOINT_SETTINGS` ``args`` gives, ``{setting: value}``."""
+    return {name: getattr(args, name) for name in WAYPOINT_SETTINGS
+            if getattr(args, name) is not None}
+
+
 def register(subparsers):
     """Add the ``plan`` parser."""
     parser = subparsers.add_parser(
@@ -35,15 +60,7 @@ def register(subparsers):
     parser.add_argument('--threshold', type=float, default=None,
                         help='confidence threshold (default 0.5)')
     parser.add_argument('--max-paths', type=int, default=None, help='at most this many paths')
-    parser.add_argument('--num-waypoints', type=int, default=None,
-                        help="waypoints per path (default: the checkpoint's test_waypoints)")
-    parser.add_argument('--waypoint-spacing', type=float, default=None,
-                        help="largest mean gap between a path's network poses, m: longer "
-                        'paths are asked of the network at more waypoints (default 0.02; 0: '
-                        'every path at --num-waypoints)')
-    parser.add_argument('--max-waypoints', type=int, default=None,
-                        help='at most this many network poses per path under '
-                        '--waypoint-spacing (default 4096)')
+    add_waypoint_arguments(parser)
     parser.add_argument('--spray-speed', type=float, default=None, help='m/s (default 0.3)')
     parser.add_argument('--control-period', type=float, default=None,
                         help='trajectory sample period, s (default 0.01)')
@@ -82,13 +99,12 @@ def plan_command(args):
     checkpoint = args.checkpoint or shipped_model_path()
     changes = {key: value for key, value in (
         ('confidence_threshold', args.threshold), ('max_paths', args.max_paths),
-        ('num_waypoints', args.num_waypoints), ('waypoint_spacing', args.waypoint_spacing),
-        ('max_waypoints', args.max_waypoints),
         ('spray_speed', args.spray_speed),
         ('control_period', args.control_period), ('path_smoothing', args.path_smoothing),
         ('surface_snap', args.surface_snap), ('retime_workers', args.retime_workers),
         ('ensemble_clouds', args.ensemble_clouds))
         if value is not None}
+    changes.update(waypoint_changes(args))
     settings = PlannerSettings().replace(**changes)
     points, mesh = load_part_points(args.input, args.units, args.surface_points, args.seed)
     planner = Planner.from_checkpoint(checkpoint, device=args.device, settings=settings)

@@ -19,6 +19,8 @@ import dataclasses
 import math
 from pathlib import Path
 
+from foldpath_ros.plan_command import add_waypoint_arguments, waypoint_changes
+
 
 def _add_scoring_arguments(parser):
     parser.add_argument('--data', required=True, help='PaintNet-format data set folder')
@@ -96,18 +98,7 @@ def register(subparsers):
                           help='clouds drawn per sample and planned together, the paths '
                           "combined per query, as the planner's ensemble_clouds (default: "
                           "the planner's; 1: one cloud, the paper's protocol)")
-    evaluate.add_argument('--num-waypoints', type=int, default=None,
-                          help="waypoints per path asked of the network, as the planner's "
-                          "num_waypoints (default: the checkpoint's test_waypoints, the "
-                          "paper's 384)")
-    evaluate.add_argument('--waypoint-spacing', type=float, default=None,
-                          help="largest mean gap (m) between a path's poses: longer paths are "
-                          "asked of the network at more waypoints, as the planner's "
-                          "waypoint_spacing (default: the planner's; 0: every path at "
-                          '--num-waypoints)')
-    evaluate.add_argument('--max-waypoints', type=int, default=None,
-                          help='at most this many poses per path under --waypoint-spacing '
-                          "(default: the planner's max_waypoints)")
+    add_waypoint_arguments(evaluate)
     evaluate.set_defaults(func=run_eval)
 
     score = subparsers.add_parser(
@@ -297,7 +288,7 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     ``ensemble`` > 1 plans each sample as the planner's ``ensemble_clouds`` does: that many
     clouds of it (draws 0, 1, ... of ``PaintNetDataset.clouds``, all turned by draw 0's
     canonical yaw), the model chosen on draw 0, the paths combined per query
-    (:func:`foldpath_ros.model.ensemble.predict_ensemble`).
+    (:func:`foldpath_ros.model.ensemble.part_decoder`).
 
     Returns
     -------
@@ -336,25 +327,11 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
             points = batch['points'].to(device)  # (B, P, 3)
             draws = [dataset.clouds(index, range(1, ensemble))
                      for index in indices[start:start + batch_size]] if ensemble > 1 else None
-            # each run chooses afresh (the same choice): count the choices of the last
-            runs = []
-
-            def predict(s):
-                runs.append({})
-                tally = runs[-1] if selection is not None else None
-                if draws is not None:
-                    return _predict_ensembles(loaded.model, model_set, points, items, draws, s,
-                                              category, tally, model_category,
-                                              min_probability)
-                if model_set is None:
-                    return loaded.model(points, s)
-                return _predict_with_set(model_set, points, s, category, tally,
-                                         model_category, min_probability)
-
             with torch.no_grad():
+                predict = _batch_decoder(loaded.model, model_set, points, items, draws,
+                                         category, selection, model_category, min_probability)
                 poses, confidences = predict_by_length(predict, base, spacing, max_waypoints,
                                                        device)
-            _add_choices(selection, runs[-1])
             poses = poses.double().cpu().numpy()  # (B, N, T, 6) normalised
             confidences = confidences.double().cpu().numpy()  # (B, N)
             for b, name in enumerate(batch['name']):
@@ -369,43 +346,43 @@ def predict_checkpoint(checkpoint, data, split, categories, out, max_samples=Non
     return count
 
 
-def _add_choices(selection, tally):
-    """Add one run's model choices ``tally`` to ``selection`` (both ``{true: {model: n}}``)."""
-    if selection is None:
-        return
-    for true, row in tally.items():
-        total = selection.setdefault(true, {})
-        for name, number in row.items():
-            total[name] = total.get(name, 0) + number
-
-
-def _predict_ensembles(model, model_set, points, items, draws, s, true_category, selection,
-                       model_category, min_probability):
+def _batch_decoder(model, model_set, points, items, draws, true_category, selection,
+                   model_category, min_probability):
     """
-    Run each cloud of ``points`` [B, P, 3] with its further ``draws`` as one ensemble.
+    Return ``decode(s) -> (poses [B, N, T, 6], confidences [B, N])`` of one batch.
 
-    ``draws[b]``: sample ``b``'s other clouds (normalised, as drawn), turned here by
-    ``items[b]``'s canonical rotation; ``model`` plans unless ``model_set`` chooses on
-    ``points[b]``. Returns ``(poses [B, N, T, 6], confidences [B, N])``.
+    The models are chosen (and counted in ``selection``) and the prototypes computed here,
+    once, whatever ``s`` the caller asks for. ``points`` [B, P, 3]; ``draws[b]`` (None: one
+    cloud per sample): sample ``b``'s other clouds (normalised, as drawn), turned here by
+    ``items[b]``'s canonical rotation and planned with it as one ensemble
+    (:func:`foldpath_ros.model.ensemble.part_decoder`); ``model`` plans unless
+    ``model_set`` chooses on ``points[b]``.
     """
     import numpy as np
     import torch
 
     from foldpath_ros.data.canonical import rotate_poses
-    from foldpath_ros.model.ensemble import predict_ensemble
+    from foldpath_ros.model.ensemble import part_decoder
 
-    poses, confidences = [], []
-    for b, (item, others) in enumerate(zip(items, draws)):
-        rotation = item.get('rotation', np.eye(3))
-        clouds = [points[b]] + [torch.from_numpy(rotate_poses(cloud, rotation)).float().to(
-            points.device) for cloud in others]
+    if draws is None and model_set is None:  # the whole batch through one network
+        prototypes = model.prototypes(points)  # (B, N, C)
+        return lambda s: tuple(model.decode(prototypes, s))
+    decoders = []
+    for b, item in enumerate(items):
+        clouds = points[b:b + 1]  # (1, P, 3)
+        if draws is not None:
+            rotation = item.get('rotation', np.eye(3))
+            clouds = torch.cat([clouds] + [torch.from_numpy(rotate_poses(
+                cloud, rotation)).float().to(points.device).unsqueeze(0) for cloud in draws[b]])
         chosen = model if model_set is None else _choose_in_set(
             model_set, points[b:b + 1], true_category, selection, model_category,
             min_probability)
-        sample_poses, sample_confidences = predict_ensemble(chosen, torch.stack(clouds), s)
-        poses.append(sample_poses)
-        confidences.append(sample_confidences)
-    return torch.cat(poses), torch.cat(confidences)
+        decoders.append(part_decoder(chosen, chosen.prototypes(clouds)))
+
+    def decode(s):
+        parts = [decoder(s) for decoder in decoders]  # B x ([1, N, T, 6], [1, N])
+        return torch.cat([part[0] for part in parts]), torch.cat([part[1] for part in parts])
+    return decode
 
 
 def _choose_in_set(model_set, points, true_category, selection, model_category,
@@ -418,21 +395,6 @@ def _choose_in_set(model_set, points, true_category, selection, model_category,
     return choice.model
 
 
-def _predict_with_set(model_set, points, s, true_category, selection, model_category,
-                      min_probability):
-    """Run each cloud of ``points`` [B, P, 3] through the set's choice; count the choices."""
-    import torch
-
-    poses, confidences = [], []
-    for b in range(points.shape[0]):
-        model = _choose_in_set(model_set, points[b:b + 1], true_category, selection,
-                               model_category, min_probability)
-        sample_poses, sample_confidences = model(points[b:b + 1], s)
-        poses.append(sample_poses)
-        confidences.append(sample_confidences)
-    return torch.cat(poses), torch.cat(confidences)
-
-
 def run_eval(args):
     """Run ``foldpath eval``: predict, write the predictions layout, score it."""
     _check_counts(args)
@@ -440,11 +402,11 @@ def run_eval(args):
     pred_dir = Path(args.save_predictions or Path(args.out) / 'predictions')
     progress = _progress(args)
     if args.method == 'retrieval':
-        for option in ('num_waypoints', 'waypoint_spacing', 'max_waypoints'):
-            if getattr(args, option) is not None:
-                raise ValueError(f"--{option.replace('_', '-')} asks the network for its "
-                                 'paths: it needs --checkpoint (the retrieval baseline copies '
-                                 'training paths)')
+        given = waypoint_changes(args)
+        if given:
+            raise ValueError(f"--{next(iter(given)).replace('_', '-')} asks the network for "
+                             'its paths: it needs --checkpoint (the retrieval baseline copies '
+                             'training paths)')
         count = _write_retrieval(args.data, pred_dir, args.split, categories,
                                  args.max_samples, progress)
         method, extra = 'retrieval', {'method': 'retrieval'}
@@ -455,10 +417,8 @@ def run_eval(args):
         settings = PlannerSettings(category=args.category, **(
             {} if args.category_min_probability is None
             else {'category_min_probability': args.category_min_probability}), **(
-            {} if args.ensemble is None else {'ensemble_clouds': args.ensemble}), **(
-            {} if args.num_waypoints is None else {'num_waypoints': args.num_waypoints}), **{
-            name: getattr(args, name) for name in ('waypoint_spacing', 'max_waypoints')
-            if getattr(args, name) is not None})
+            {} if args.ensemble is None else {'ensemble_clouds': args.ensemble}),
+            **waypoint_changes(args))
         selection = {}
         count = predict_checkpoint(args.checkpoint, args.data, args.split, categories,
                                    pred_dir, args.max_samples, args.batch_size, args.device,

@@ -81,3 +81,17 @@ def decode_ensemble(model, prototypes, s, confidence_threshold=None, trim=DEFAUL
         kept_poses = model.head(selected, s)[0].reshape(members, -1, steps, 6)  # (K, n, T, 6)
         out[kept], _ = combine_members(kept_poses, member_confidences[:, kept], trim)
     return out.unsqueeze(0), mean_confidence.unsqueeze(0)
+
+
+def part_decoder(model, prototypes, confidence_threshold=None, trim=DEFAULT_TRIM):
+    """
+    Return ``decode(s) -> (poses [1, N, T, 6], confidences [1, N])`` of one part's K clouds.
+
+    ``prototypes`` [K, N, C] (``model.prototypes`` of the K clouds, computed once by the
+    caller): K > 1 combines the members (:func:`decode_ensemble`), one cloud is the network's
+    own :meth:`~foldpath_ros.model.foldpath.FoldPath.decode`. For a caller that samples the
+    paths at more than one ``s`` (``model.density``).
+    """
+    if len(prototypes) > 1:
+        return lambda s: decode_ensemble(model, prototypes, s, confidence_threshold, trim)
+    return lambda s: tuple(model.decode(prototypes, s, confidence_threshold))

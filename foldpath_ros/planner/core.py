@@ -315,7 +315,7 @@ class Planner:
         from foldpath_ros.execution import estimate_cell_time, order_and_retime
         from foldpath_ros.execution import spare_duplicates, suppress_duplicates
         from foldpath_ros.model.density import predict_by_length
-        from foldpath_ros.model.ensemble import decode_ensemble
+        from foldpath_ros.model.ensemble import part_decoder
 
         settings = self.resolved(settings)
         workers = settings.workers()
@@ -331,14 +331,9 @@ class Planner:
                                                    settings.ensemble_clouds)
         with torch.inference_mode():
             choice = self.choose_model(sampled[:1], settings)
-            prototypes = choice.model.prototypes(sampled)  # (K, N, C), once for every s
-            threshold = settings.confidence_threshold
-
-            def predict(s):
-                if len(sampled) > 1:
-                    return decode_ensemble(choice.model, prototypes, s, threshold)
-                return choice.model.decode(prototypes, s, threshold)
-
+            # the encoder once (K, N, C); the path head at every s asked
+            predict = part_decoder(choice.model, choice.model.prototypes(sampled),
+                                   settings.confidence_threshold)
             # (1, N, T, 6): T = num_waypoints, or more where a kept path's length needs it
             poses, confidences = predict_by_length(
                 predict, settings.num_waypoints, settings.waypoint_spacing / frame.scale,
