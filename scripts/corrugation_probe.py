@@ -3,6 +3,8 @@
 Why the containers' corrugated walls score low: how their spray directions can be known.
 
     python scripts/corrugation_probe.py directions --data data/procedural --max-samples 10
+    python scripts/corrugation_probe.py bandwidth --checkpoint models/foldpath_small_containers \
+        --data data/procedural
     python scripts/corrugation_probe.py reorient --pred reports/containers27/predictions \
         --data data/procedural --max-samples 10 --radius 0.05
 
@@ -19,15 +21,26 @@ spray direction is within the metric's 10 degrees of the normal of the mesh face
 ``--scan-points`` nearest scan points (``--neighbours``) of a seeded surface scan of that many
 points, for each scan size given.
 
+``bandwidth`` compares how fast the probed strokes' spray directions swing along ``s`` (the
+head's relative position, -1 to 1 over a path's length) with how fast the path head's
+first layer can vary: a stroke's swing frequency is pi times its count of direction cycles
+(half the sign changes of the direction's component across the wall, about its mean), in
+radians per unit of ``s``; the head's fastest first-layer unit is
+``omega0 * |a| * (2 |a| + 2 |b| + 1)`` for its weight ``a`` and bias ``b`` (the FINER
+activation ``sin(omega0 (|z| + 1) z)`` at the largest ``|z|`` over ``s`` in [-1, 1]).
+
 ``reorient`` scores a category's predictions for AP as ``foldpath score`` does (the same
 seeded 20,000-point scan, snap, normalisation and tolerances), once as they are and once
 with each snapped pose's spray direction replaced by the normal of the plane fitted to the
 scan points within ``--radius`` of it, where that fit is planar (smallest eigenvalue at most
 ``--planarity`` times the middle one), has at least 6 points, and lies within
-``--max-angle`` degrees of the predicted direction: whether the scan can give the network's
+``--max-angle`` degrees of the predicted direction (and at least ``--min-angle`` from it,
+default 0: a direction already that close is kept; with ``--neighbours`` k, the plane is fitted
+to the k nearest scan points within ``--radius``): whether the scan can give the network's
 paths the directions it cannot see in its 2048-point input.
 """
 import argparse
+import json
 from pathlib import Path
 import sys
 
@@ -105,16 +118,72 @@ def reoriented(path, scan, tree, args):
     """Return ``path`` (T, 6) with spray directions from the scan's planes where they fit."""
     path = np.array(path, dtype=np.float64)
     directions = path[:, 3:] / np.linalg.norm(path[:, 3:], axis=1, keepdims=True)
-    for i, rows in enumerate(tree.query_ball_point(path[:, :3], args.radius)):
+    if args.neighbours:
+        distance, rows = tree.query(path[:, :3], args.neighbours)
+        groups = [row[d <= args.radius] for row, d in zip(rows, distance)]
+    else:
+        groups = tree.query_ball_point(path[:, :3], args.radius)
+    for i, rows in enumerate(groups):
         if len(rows) < 6:
             continue
         normal, values = plane_normal(scan[rows])
         if values[0] > args.planarity * values[1]:
             continue
+        if args.centred is not None:
+            offset = scan[rows].mean(axis=0) - path[i, :3]
+            offset -= (offset @ normal) * normal  # in the plane
+            if np.linalg.norm(offset) > args.centred * np.sqrt(values[1] + values[2]):
+                continue  # the points lie to one side: an edge, or past the part
         normal = normal if normal @ directions[i] >= 0 else -normal
-        if normal @ directions[i] >= np.cos(np.radians(args.max_angle)):
+        cosine = normal @ directions[i]
+        if np.cos(np.radians(args.max_angle)) <= cosine <= np.cos(np.radians(args.min_angle)):
             path[i, 3:] = normal
     return path
+
+
+def direction_cycles(stroke):
+    """Return the number of direction cycles of a corrugated ``stroke`` (K, 6), unit dirs."""
+    directions = stroke[:, 3:]
+    mean = directions.mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    across = directions - np.outer(directions @ mean, mean)  # (K, 3) the swing
+    axis = np.linalg.eigh(across.T @ across)[1][:, -1]  # its main direction
+    component = across @ axis
+    signs = np.sign(component[np.abs(component) > 1e-6])
+    return int(np.count_nonzero(np.diff(signs))) / 2.0
+
+
+def run_bandwidth(args):
+    """Print the corrugated strokes' swing frequencies along s against the head's fastest."""
+    from safetensors.torch import load_file
+
+    from foldpath_ros.data import paintnet
+    from foldpath_ros.model import checkpoint as checkpoint_io
+
+    weights_path, json_path = checkpoint_io.checkpoint_paths(args.checkpoint)
+    head = json.loads(Path(json_path).read_text())['model']['head']
+    weights = load_file(str(weights_path))
+    a = weights['head.layers.0.weight'].flatten().double().numpy()
+    b = weights['head.layers.0.bias'].flatten().double().numpy()
+    omega0 = float(head['omega0'])
+    fastest = omega0 * np.abs(a) * (2.0 * (np.abs(a) + np.abs(b)) + 1.0)
+    names = paintnet.read_split(args.data, 'containers', 'test')[:args.max_samples]
+    frequencies = []
+    for name in names:
+        sample = paintnet.read_sample(Path(args.data) / 'containers' / name)
+        frequencies += [np.pi * direction_cycles(stroke)
+                        for stroke in corrugated_strokes(sample, args.min_spread)]
+    if not frequencies:
+        raise SystemExit('no corrugated stroke found')
+    frequencies = np.array(frequencies)
+    print(f'{len(names)} test containers, {len(frequencies)} corrugated strokes: direction '
+          f'swing along s (rad per unit s) median {np.median(frequencies):.0f}, 10th '
+          f'percentile {np.percentile(frequencies, 10):.0f}, largest {frequencies.max():.0f}')
+    print(f'{args.checkpoint}: head omega0 {omega0:g}, fastest first-layer unit '
+          f'{fastest.max():.0f} rad per unit s (median unit {np.median(fastest):.0f}); '
+          f'strokes swinging faster than the fastest unit: '
+          f'{np.mean(frequencies > fastest.max()):.0%}')
+    return 0
 
 
 def run_reorient(args):
@@ -158,6 +227,12 @@ def main(argv=None):
     directions.add_argument('--stride', type=int, default=5, help='every k-th pose')
     directions.add_argument('--min-spread', type=float, default=0.97)
     directions.set_defaults(func=run_directions)
+    bandwidth = commands.add_parser('bandwidth', help='direction swings vs the head')
+    bandwidth.add_argument('--checkpoint', required=True)
+    bandwidth.add_argument('--data', required=True)
+    bandwidth.add_argument('--max-samples', type=int, default=50)
+    bandwidth.add_argument('--min-spread', type=float, default=0.97)
+    bandwidth.set_defaults(func=run_bandwidth)
     reorient = commands.add_parser('reorient', help='AP with directions from the scan')
     reorient.add_argument('--pred', required=True)
     reorient.add_argument('--data', required=True)
@@ -166,6 +241,13 @@ def main(argv=None):
     reorient.add_argument('--radius', type=float, default=0.05)
     reorient.add_argument('--planarity', type=float, default=0.3)
     reorient.add_argument('--max-angle', type=float, default=60.0)
+    reorient.add_argument('--neighbours', type=int, default=0,
+                          help='fit the plane to this many nearest points within --radius')
+    reorient.add_argument('--centred', type=float, default=None,
+                          help='skip a pose farther than this many RMS spreads from its '
+                          "points' centroid, in the plane")
+    reorient.add_argument('--min-angle', type=float, default=0.0,
+                          help='keep the predicted direction where the plane is closer')
     reorient.add_argument('--workers', type=int, default=1)
     reorient.set_defaults(func=run_reorient)
     args = parser.parse_args(argv)
