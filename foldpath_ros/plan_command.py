@@ -67,6 +67,9 @@ def register(subparsers):
     parser.add_argument('--surface-snap', type=float, default=None,
                         help='move each deposition point along its spray direction onto the '
                         'part surface, by at most this, m (default 0.03; 0: off)')
+    parser.add_argument('--surface-directions', type=float, default=None,
+                        help="turn each spray direction to the scanned surface's local normal "
+                        'where that is within this many degrees of it (default 0: off)')
     parser.add_argument('--path-smoothing', type=float, default=None,
                         help='Gaussian low-pass of each path along its arc length before '
                         'retiming, m (default 0.015; 0: the raw network poses)')
@@ -101,7 +104,8 @@ def plan_command(args):
         ('confidence_threshold', args.threshold), ('max_paths', args.max_paths),
         ('spray_speed', args.spray_speed),
         ('control_period', args.control_period), ('path_smoothing', args.path_smoothing),
-        ('surface_snap', args.surface_snap), ('retime_workers', args.retime_workers),
+        ('surface_snap', args.surface_snap),
+        ('surface_directions', args.surface_directions), ('retime_workers', args.retime_workers),
         ('ensemble_clouds', args.ensemble_clouds))
         if value is not None}
     changes.update(waypoint_changes(args))

@@ -15,7 +15,8 @@ mesh is the wave sampled 8 times per period. Only corrugated strokes are probed:
 spray directions vary (the mean unit direction shorter than ``--min-spread``; a flat face's
 is 1).
 
-``directions`` prints, over the probed strokes' poses that lie on the mesh, the share whose
+``directions`` prints (for the parts as generated, or made again with ``--samples-per-period``
+mesh rows per wave period), over the probed strokes' poses that lie on the mesh, the share whose
 spray direction is within the metric's 10 degrees of the normal of the mesh facet under it
 (what a perfect scan could know at best), and of the normal of a plane fitted to the
 ``--scan-points`` nearest scan points (``--neighbours``) of a seeded surface scan of that many
@@ -27,7 +28,9 @@ first layer can vary: a stroke's swing frequency is pi times its count of direct
 (half the sign changes of the direction's component across the wall, about its mean), in
 radians per unit of ``s``; the head's fastest first-layer unit is
 ``omega0 * |a| * (2 |a| + 2 |b| + 1)`` for its weight ``a`` and bias ``b`` (the FINER
-activation ``sin(omega0 (|z| + 1) z)`` at the largest ``|z|`` over ``s`` in [-1, 1]).
+activation ``sin(omega0 (|z| + 1) z)`` at the largest ``|z|`` over ``s`` in [-1, 1]). It also
+prints how fast the expert's spray directions turn at the retimer's spray speed, against its
+``max_angular_velocity`` (``RetimeLimits``' defaults): what a gun that follows them must do.
 
 ``reorient`` scores a category's predictions for AP as ``foldpath score`` does (the same
 seeded 20,000-point scan, snap, normalisation and tolerances), once as they are and once
@@ -77,6 +80,27 @@ def within(normals, directions):
     return cosine > np.cos(np.radians(THETA_DEG))
 
 
+def regenerated(name, samples_per_period):
+    """
+    Return test part ``name`` made again with its waves meshed more finely.
+
+    ``samples_per_period`` mesh rows a wave period (the generator's 8 otherwise); the result
+    has the part's ``mesh`` and expert ``paths`` (metres), as a read sample has.
+    """
+    import functools
+    from types import SimpleNamespace
+
+    from foldpath_ros.data import expert, parts
+
+    original = parts._corrugation
+    parts._corrugation = functools.partial(original, samples_per_period=samples_per_period)
+    try:
+        part = parts.make_part('containers', int(name.rsplit('_', 1)[1]))
+    finally:
+        parts._corrugation = original
+    return SimpleNamespace(mesh=part.mesh, paths=expert.expert_paths(part))
+
+
 def run_directions(args):
     """Print the shares of corrugated strokes' directions a mesh or scan can know."""
     from scipy.spatial import cKDTree
@@ -88,7 +112,10 @@ def run_directions(args):
     names = paintnet.read_split(args.data, 'containers', 'test')[:args.max_samples]
     facet, scans, total = 0, dict.fromkeys(args.scan_points, 0), 0
     for index, name in enumerate(names):
-        sample = paintnet.read_sample(Path(args.data) / 'containers' / name)
+        if args.samples_per_period:
+            sample = regenerated(name, args.samples_per_period)
+        else:
+            sample = paintnet.read_sample(Path(args.data) / 'containers' / name)
         mesh = trimesh.Trimesh(sample.mesh.vertices, sample.mesh.faces, process=False)
         poses = [stroke[::args.stride] for stroke in corrugated_strokes(sample, args.min_spread)]
         if not poses:
@@ -118,7 +145,7 @@ def reoriented(path, scan, tree, args):
     """Return ``path`` (T, 6) with spray directions from the scan's planes where they fit."""
     path = np.array(path, dtype=np.float64)
     directions = path[:, 3:] / np.linalg.norm(path[:, 3:], axis=1, keepdims=True)
-    if args.neighbours:
+    if getattr(args, 'neighbours', 0):
         distance, rows = tree.query(path[:, :3], args.neighbours)
         groups = [row[d <= args.radius] for row, d in zip(rows, distance)]
     else:
@@ -129,14 +156,15 @@ def reoriented(path, scan, tree, args):
         normal, values = plane_normal(scan[rows])
         if values[0] > args.planarity * values[1]:
             continue
-        if args.centred is not None:
+        if getattr(args, 'centred', None) is not None:
             offset = scan[rows].mean(axis=0) - path[i, :3]
             offset -= (offset @ normal) * normal  # in the plane
             if np.linalg.norm(offset) > args.centred * np.sqrt(values[1] + values[2]):
                 continue  # the points lie to one side: an edge, or past the part
         normal = normal if normal @ directions[i] >= 0 else -normal
         cosine = normal @ directions[i]
-        if np.cos(np.radians(args.max_angle)) <= cosine <= np.cos(np.radians(args.min_angle)):
+        min_angle = getattr(args, 'min_angle', 0.0)
+        if np.cos(np.radians(args.max_angle)) <= cosine <= np.cos(np.radians(min_angle)):
             path[i, 3:] = normal
     return path
 
@@ -153,11 +181,20 @@ def direction_cycles(stroke):
     return int(np.count_nonzero(np.diff(signs))) / 2.0
 
 
+def direction_rate(stroke, speed):
+    """Return the spray direction's turn rate (rad/s) between poses of ``stroke`` at ``speed``."""
+    step = np.linalg.norm(np.diff(stroke[:, :3], axis=0), axis=1)
+    cosine = np.clip(np.einsum('ij,ij->i', stroke[1:, 3:], stroke[:-1, 3:]), -1.0, 1.0)
+    moving = step > 1e-6
+    return np.arccos(cosine[moving]) / step[moving] * speed
+
+
 def run_bandwidth(args):
     """Print the corrugated strokes' swing frequencies along s against the head's fastest."""
     from safetensors.torch import load_file
 
     from foldpath_ros.data import paintnet
+    from foldpath_ros.execution import RetimeLimits
     from foldpath_ros.model import checkpoint as checkpoint_io
 
     weights_path, json_path = checkpoint_io.checkpoint_paths(args.checkpoint)
@@ -168,17 +205,26 @@ def run_bandwidth(args):
     omega0 = float(head['omega0'])
     fastest = omega0 * np.abs(a) * (2.0 * (np.abs(a) + np.abs(b)) + 1.0)
     names = paintnet.read_split(args.data, 'containers', 'test')[:args.max_samples]
-    frequencies = []
+    limits = RetimeLimits()
+    frequencies, rates, fast = [], [], []
     for name in names:
         sample = paintnet.read_sample(Path(args.data) / 'containers' / name)
-        frequencies += [np.pi * direction_cycles(stroke)
-                        for stroke in corrugated_strokes(sample, args.min_spread)]
+        for stroke in corrugated_strokes(sample, args.min_spread):
+            frequencies.append(np.pi * direction_cycles(stroke))
+            rate = direction_rate(stroke, limits.spray_speed)
+            rates.append(rate)
+            fast.append(np.mean(rate > limits.max_angular_velocity))
     if not frequencies:
         raise SystemExit('no corrugated stroke found')
     frequencies = np.array(frequencies)
     print(f'{len(names)} test containers, {len(frequencies)} corrugated strokes: direction '
           f'swing along s (rad per unit s) median {np.median(frequencies):.0f}, 10th '
           f'percentile {np.percentile(frequencies, 10):.0f}, largest {frequencies.max():.0f}')
+    rates = np.concatenate(rates)
+    print(f'their spray directions turn at {limits.spray_speed:g} m/s (rad/s): median '
+          f'{np.median(rates):.1f}, 90th percentile {np.percentile(rates, 90):.1f}, largest '
+          f'{rates.max():.1f}; a mean {np.mean(fast):.0%} of a stroke faster than the '
+          f"retimer's max_angular_velocity {limits.max_angular_velocity:g}")
     print(f'{args.checkpoint}: head omega0 {omega0:g}, fastest first-layer unit '
           f'{fastest.max():.0f} rad per unit s (median unit {np.median(fastest):.0f}); '
           f'strokes swinging faster than the fastest unit: '
@@ -226,6 +272,9 @@ def main(argv=None):
     directions.add_argument('--neighbours', type=int, default=12)
     directions.add_argument('--stride', type=int, default=5, help='every k-th pose')
     directions.add_argument('--min-spread', type=float, default=0.97)
+    directions.add_argument('--samples-per-period', type=int, default=None,
+                            help='make the parts again with their waves meshed this many '
+                            'times a period (the generator: 8) instead of reading them')
     directions.set_defaults(func=run_directions)
     bandwidth = commands.add_parser('bandwidth', help='direction swings vs the head')
     bandwidth.add_argument('--checkpoint', required=True)

@@ -41,3 +41,16 @@ def test_reoriented_takes_the_scan_planes_normal_within_the_angle(script):
     assert np.allclose(result[0, 3:], [0.0, 0.0, -1.0], atol=1e-9)  # towards the surface
     assert np.allclose(result[1], path[1])
     assert np.allclose(result[:, :3], path[:, :3])  # positions never move
+
+
+def test_direction_cycles_and_rate_of_a_known_swing(script):
+    """A direction swinging 5 times along 1 m: 5 cycles; its turn rate at 0.3 m/s as computed."""
+    x = np.linspace(0.0, 1.0, 2001)
+    angle = np.radians(20.0) * np.sin(2.0 * np.pi * 5.0 * x + 0.3)
+    stroke = np.stack([x, np.zeros_like(x), np.zeros_like(x), np.sin(angle), np.zeros_like(x),
+                       -np.cos(angle)], axis=1)
+    assert script.direction_cycles(stroke) == 5.0
+    rate = script.direction_rate(stroke, 0.3)
+    peak = np.radians(20.0) * 2.0 * np.pi * 5.0 * 0.3  # |d angle / dx| max times the speed
+    assert rate.max() == pytest.approx(peak, rel=1e-3)
+    assert len(rate) == len(x) - 1

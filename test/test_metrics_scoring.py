@@ -97,6 +97,40 @@ def test_surface_snap_brings_offset_predictions_back_and_keeps_perfect_ones(data
     assert summaries['perfect', '0.03']['coverage'] > 98.0
 
 
+def test_surface_directions_turn_tilted_sprays_back_to_the_faces(dataset, tmp_path):
+    """
+    Tilted sprays score low, and the scan's planes turn them back.
+
+    The expert's paths with every spray direction tilted 20 degrees fail the metric's
+    10 degrees; with ``--surface-directions 30`` they are turned to the faces' normals.
+    """
+    tilt = np.radians(20.0)
+    for name in paintnet.read_split(dataset, 'cuboids', 'test'):
+        tilted = []
+        for path in paintnet.read_sample(dataset / 'cuboids' / name).paths:
+            path = np.asarray(path, dtype=np.float64)
+            direction = path[:, 3:] / np.linalg.norm(path[:, 3:], axis=1, keepdims=True)
+            side = np.cross(direction, [0.3, 0.5, 0.8])  # any direction across the spray
+            side /= np.linalg.norm(side, axis=1, keepdims=True)
+            turned = np.cos(tilt) * direction + np.sin(tilt) * side
+            tilted.append(np.concatenate([path[:, :3], turned], axis=1))
+        layout.write_prediction(tmp_path / 'tilted', 'cuboids', name, tilted,
+                                np.full(len(tilted), 0.9))
+    summaries = {}
+    for angle in ('0', '30'):
+        out = tmp_path / f'tilted_{angle}'
+        assert main(['score', '--pred', str(tmp_path / 'tilted'), '--data', str(dataset),
+                     '--out', str(out), '--no-progress', '--no-figures', '--no-coverage',
+                     '--surface-directions', angle]) == 0
+        summaries[angle] = read_report(out)
+        settings = json.loads((out / 'report.json').read_text())['settings']
+        assert settings['surface_directions_deg'] == float(angle)
+    assert summaries['0']['AP_DTW_50'] < 10.0
+    # the turns past the edges have no surface under them and keep their tilt
+    assert summaries['30']['AP_DTW_50'] == pytest.approx(100.0)
+    assert summaries['30']['AP_DTW'] > summaries['0']['AP_DTW'] + 40.0
+
+
 def test_coverage_retimes_predictions_through_the_planner_low_pass(dataset, tmp_path):
     """
     Zigzagged GT paints little when retimed raw, much more through the planner's smoothing.

@@ -365,6 +365,32 @@ def test_smoothing_setting_changes_the_paths(planner, points):
         np.testing.assert_allclose(b[[0, -1], :3], a[[0, -1], :3], atol=0.05)
 
 
+def test_surface_directions_turn_only_the_spray_directions(planner, part):
+    """surface_directions > 0 keeps every deposition point and turns directions to the cloud."""
+    from foldpath_ros.execution.surface_directions import local_planes
+    from foldpath_ros.execution.surface_snap import ScannedSurface
+
+    # the random weights' poses lie anywhere: a dense scan and the widest turn reach some
+    points = sample_surface(part.mesh.vertices, part.mesh.faces, 20000,
+                            np.random.default_rng(2))
+    settings = planner.settings.replace(max_paths=3, path_smoothing=0.0)
+    kept = planner.plan(points, settings)
+    turned = planner.plan(points, settings.replace(surface_directions=89.0))
+    assert len(kept.paths) == len(turned.paths) > 0
+    surface = ScannedSurface(points)
+    changed = 0
+    for a, b in zip(kept.paths, turned.paths):
+        np.testing.assert_array_equal(a[:, :3], b[:, :3])
+        np.testing.assert_allclose(np.linalg.norm(b[:, 3:], axis=1), 1.0, atol=1e-9)
+        moved = np.linalg.norm(a[:, 3:] - b[:, 3:], axis=1) > 1e-9
+        normals, _, _ = local_planes(surface.points, surface.tree, b[moved, :3])
+        # a turned direction is its plane's normal (either sign)
+        np.testing.assert_allclose(np.abs(np.einsum('ij,ij->i', normals, b[moved, 3:])), 1.0,
+                                   atol=1e-9)
+        changed += int(moved.sum())
+    assert changed > 0
+
+
 # ------------------------------------------------------- issue 14: bad clouds, bounded plans
 def test_clouds_far_outside_metres_refused_or_warned(planner, points):
     """A part at 1e30 or 1e38 m is refused; a part in millimetres plans with a units warning."""

@@ -45,6 +45,10 @@ def _add_scoring_arguments(parser):
                         'onto a 20,000-point scan of the part, by at most this (m), before '
                         "scoring, as the planner does (default 0.03, the planner's; 0: score "
                         'the predictions as they are, the paper)')
+    parser.add_argument('--surface-directions', type=float, default=None,
+                        help="then turn each spray direction to the normal of that scan's "
+                        'local plane where it is within this many degrees, as the planner '
+                        "does with surface_directions (default 0, the planner's: off)")
     parser.add_argument('--duplicate-distance', type=float, default=None,
                         help='a prediction above the threshold whose mean distance to a more '
                         'confident one is below this (m) is left out of PCD and coverage, as '
@@ -203,6 +207,7 @@ def _score_and_report(args, pred_dir, method, extra_settings):
     # the planner's path_smoothing and surface_snap unless given (ScoreOptions' defaults)
     planner_like = {key: value for key, value in (
         ('path_smoothing', args.path_smoothing), ('surface_snap', args.surface_snap),
+        ('surface_directions', args.surface_directions),
         ('duplicate_distance', args.duplicate_distance),
         ('duplicate_overlap', args.duplicate_overlap),
         ('position_smoothing', args.position_smoothing)) if value is not None}
@@ -221,6 +226,7 @@ def _score_and_report(args, pred_dir, method, extra_settings):
                     coverage=options.coverage, coverage_samples=options.coverage_samples,
                     max_samples=options.max_samples, path_smoothing_m=options.path_smoothing,
                     surface_snap_m=options.surface_snap,
+                    surface_directions_deg=options.surface_directions,
                     duplicate_distance_m=options.duplicate_distance,
                     duplicate_overlap=options.duplicate_overlap,
                     position_smoothing_m=options.position_smoothing,

@@ -50,6 +50,7 @@ from foldpath_ros.execution.limits import NETWORK_POSITION_SMOOTHING
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
                                                 DEFAULT_DUPLICATE_OVERLAP)
+from foldpath_ros.execution.surface_directions import turn_to_surface
 from foldpath_ros.execution.surface_snap import (DEFAULT_MAX_OFFSET, ScannedSurface,
                                                  snap_to_surface)
 from foldpath_ros.metrics import ap_dtw
@@ -102,6 +103,11 @@ class ScoreOptions:
     surface_snap: float = setting(
         DEFAULT_MAX_OFFSET, 'Move predicted deposition points along their spray directions onto a '
         'scan of the part, by at most this, before scoring (m; 0: as they are)', 0.0, 0.5)
+    # As the planner does (PlannerSettings.surface_directions): then every prediction's spray
+    # directions turned to that scan's local planes where they are within this many degrees.
+    surface_directions: float = setting(
+        0.0, "Turn predicted spray directions to the normal of the scan's local plane where "
+        'it is within this many degrees, after the snap (degrees; 0: as they are)', 0.0, 89.0)
 
     # As the planner does (PlannerSettings.duplicate_distance, duplicate_overlap): the paths
     # above the threshold that repeat a more confident one are left out of PCD and coverage.
@@ -240,10 +246,16 @@ def seeded_scan(mesh, index):
                                          np.random.default_rng(index)))
 
 
-def _snapped(prediction, mesh, index, max_offset):
-    """Return ``prediction`` with its paths snapped onto a seeded scan of ``mesh``."""
+def _snapped(prediction, mesh, index, max_offset, max_angle=0.0):
+    """
+    Return ``prediction`` with its paths snapped onto a seeded scan of ``mesh``.
+
+    Then their spray directions turned to the scan's planes within ``max_angle`` degrees
+    (:func:`~foldpath_ros.execution.surface_directions.turn_to_surface`; 0: kept).
+    """
     surface = seeded_scan(mesh, index)
-    return SamplePrediction(paths=[snap_to_surface(path, surface, max_offset)
+    return SamplePrediction(paths=[turn_to_surface(snap_to_surface(path, surface, max_offset),
+                                                   surface, max_angle)
                                    for path in prediction.paths],
                             confidences=prediction.confidences)
 
@@ -261,8 +273,9 @@ def _ap_input(pred_root, data_root, category, name, index, options, scale):
 
     sample = paintnet.read_sample(Path(data_root) / category / name)
     prediction = read_prediction(pred_root, category, name)
-    if options.surface_snap > 0 and prediction.paths:
-        prediction = _snapped(prediction, sample.mesh, index, options.surface_snap)
+    if (options.surface_snap > 0 or options.surface_directions > 0) and prediction.paths:
+        prediction = _snapped(prediction, sample.mesh, index, options.surface_snap,
+                              options.surface_directions)
     norm = Normalization.for_mesh(sample.mesh.vertices, scale)
     spacing = options.gt_max_spacing / scale  # normalised units
     gt_norm = [ap_dtw.densify_path(norm.to_model(p), spacing) for p in sample.paths]

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from foldpath_ros.data.canonical import canonical_yaw, from_canonical, rotation_z
 from foldpath_ros.data.normalize import Normalization
 from foldpath_ros.execution import smooth_path
+from foldpath_ros.execution.surface_directions import turn_to_surface
 from foldpath_ros.execution.surface_snap import ScannedSurface, snap_to_surface
 from foldpath_ros.model.density import thin_path
 import numpy as np
@@ -85,8 +86,8 @@ def candidate_paths(poses, confidences, frame, settings, cloud=None):
 
     ``settings`` (a ``PlannerSettings``) gives ``confidence_threshold``, ``max_paths``,
     ``num_waypoints`` and ``waypoint_spacing`` (each path thinned to the poses its length
-    needs, :func:`~foldpath_ros.model.density.thin_path`), ``surface_snap`` and
-    ``path_smoothing``; ``frame`` the :class:`NetworkFrame` the network
+    needs, :func:`~foldpath_ros.model.density.thin_path`), ``surface_snap``,
+    ``surface_directions`` and ``path_smoothing``; ``frame`` the :class:`NetworkFrame` the network
     saw; ``cloud`` ``(M, 3)`` metres the scanned surface the deposition points are snapped to
     (None: not snapped).
     """
@@ -95,7 +96,9 @@ def candidate_paths(poses, confidences, frame, settings, cloud=None):
     # each path at the poses its length needs (model.density; all of them when spacing is 0)
     paths = [thin_path(frame.to_cloud(poses[query]), settings.num_waypoints,
                        settings.waypoint_spacing) for query in keep]
-    if cloud is not None and settings.surface_snap > 0 and paths:
+    if cloud is not None and paths and (settings.surface_snap > 0
+                                        or settings.surface_directions > 0):
         surface = ScannedSurface(cloud)
-        paths = [snap_to_surface(path, surface, settings.surface_snap) for path in paths]
+        paths = [turn_to_surface(snap_to_surface(path, surface, settings.surface_snap),
+                                 surface, settings.surface_directions) for path in paths]
     return keep, [smooth_path(path, settings.path_smoothing) for path in paths]

@@ -96,6 +96,11 @@ class PlannerSettings:
     surface_snap: float = setting(
         DEFAULT_MAX_OFFSET, 'Each deposition point moves along its spray direction onto the '
         'scanned surface, by at most this (m; 0: off); before path_smoothing', 0.0, 0.5)
+    surface_directions: float = setting(
+        0.0, 'Each network pose sprays along the normal of the plane through its nearest '
+        'cloud points, where they are planar and that normal lies within this many degrees '
+        'of the network direction (degrees; 0: off, the network directions); after '
+        'surface_snap', 0.0, 89.0)
     # The workers are started with ``spawn``, which imports the main module again: a script
     # that plans with more than one worker must keep its top-level code under
     # ``if __name__ == '__main__':`` (the node and the CLI do).

@@ -103,7 +103,8 @@ SETTINGS_PARAMETERS = (
     'category', 'category_min_probability', 'confidence_threshold', 'max_paths',
     'num_waypoints', 'waypoint_spacing', 'max_waypoints', 'input_points',
     'ensemble_clouds') + LIMIT_PARAMETERS + (
-    'surface_snap', 'path_smoothing', 'retime_workers', 'duplicate_distance',
+    'surface_snap', 'surface_directions', 'path_smoothing', 'retime_workers',
+    'duplicate_distance',
     'duplicate_overlap', 'retime_path_budget', 'retime_plan_budget', 'relax_retime')
 #: The node's own parameters (NodeOptions fields).
 OPTION_PARAMETERS = tuple(rules(NodeOptions))
@@ -115,7 +116,8 @@ ORDER = ('model_path', 'device', 'input_points', 'max_cloud_points', 'cloud_reli
          'num_waypoints', 'waypoint_spacing', 'max_waypoints', 'ensemble_clouds',
          'auto_plan', 'frame_id', 'nozzle_axis',
          'tcp_standoff') + LIMIT_PARAMETERS + (
-         'surface_snap', 'path_smoothing', 'duplicate_distance', 'duplicate_overlap',
+         'surface_snap', 'surface_directions', 'path_smoothing', 'duplicate_distance',
+         'duplicate_overlap',
          'retime_path_budget', 'retime_plan_budget', 'relax_retime', 'retime_workers',
          'replan_timeout')
 _CONSTRAINTS = {'device': DEVICES_HELP, 'frame_id': 'no whitespace'}
