@@ -69,7 +69,8 @@ def register(subparsers):
                         'part surface, by at most this, m (default 0.03; 0: off)')
     parser.add_argument('--surface-directions', type=float, default=None,
                         help="turn each spray direction to the scanned surface's local normal "
-                        'where that is within this many degrees of it (default 0: off)')
+                        'where that is within this many degrees of it, after --surface-snap '
+                        '(0-89 degrees; default 0: off)')
     parser.add_argument('--path-smoothing', type=float, default=None,
                         help='Gaussian low-pass of each path along its arc length before '
                         'retiming, m (default 0.015; 0: the raw network poses)')

@@ -145,7 +145,7 @@ def reoriented(path, scan, tree, args):
     """Return ``path`` (T, 6) with spray directions from the scan's planes where they fit."""
     path = np.array(path, dtype=np.float64)
     directions = path[:, 3:] / np.linalg.norm(path[:, 3:], axis=1, keepdims=True)
-    if getattr(args, 'neighbours', 0):
+    if args.neighbours:
         distance, rows = tree.query(path[:, :3], args.neighbours)
         groups = [row[d <= args.radius] for row, d in zip(rows, distance)]
     else:
@@ -156,21 +156,25 @@ def reoriented(path, scan, tree, args):
         normal, values = plane_normal(scan[rows])
         if values[0] > args.planarity * values[1]:
             continue
-        if getattr(args, 'centred', None) is not None:
+        if args.centred is not None:
             offset = scan[rows].mean(axis=0) - path[i, :3]
             offset -= (offset @ normal) * normal  # in the plane
             if np.linalg.norm(offset) > args.centred * np.sqrt(values[1] + values[2]):
                 continue  # the points lie to one side: an edge, or past the part
         normal = normal if normal @ directions[i] >= 0 else -normal
         cosine = normal @ directions[i]
-        min_angle = getattr(args, 'min_angle', 0.0)
-        if np.cos(np.radians(args.max_angle)) <= cosine <= np.cos(np.radians(min_angle)):
+        if np.cos(np.radians(args.max_angle)) <= cosine <= np.cos(np.radians(args.min_angle)):
             path[i, 3:] = normal
     return path
 
 
 def direction_cycles(stroke):
-    """Return the number of direction cycles of a corrugated ``stroke`` (K, 6), unit dirs."""
+    """
+    Return the number of direction cycles of a corrugated ``stroke`` (K, 6), unit directions.
+
+    Half the sign changes of the swing's main component: for noise-free paths (the
+    generator's expert); jitter about a crossing would count twice.
+    """
     directions = stroke[:, 3:]
     mean = directions.mean(axis=0)
     mean /= np.linalg.norm(mean)
@@ -199,6 +203,9 @@ def run_bandwidth(args):
 
     weights_path, json_path = checkpoint_io.checkpoint_paths(args.checkpoint)
     head = json.loads(Path(json_path).read_text())['model']['head']
+    if (head.get('activation'), head.get('conditioning')) != ('finer', 'modulation'):
+        raise SystemExit('bandwidth knows the finer head with modulation conditioning only, '
+                         f'got {head.get("activation")} / {head.get("conditioning")}')
     weights = load_file(str(weights_path))
     a = weights['head.layers.0.weight'].flatten().double().numpy()
     b = weights['head.layers.0.bias'].flatten().double().numpy()
@@ -229,6 +236,78 @@ def run_bandwidth(args):
           f'{fastest.max():.0f} rad per unit s (median unit {np.median(fastest):.0f}); '
           f'strokes swinging faster than the fastest unit: '
           f'{np.mean(frequencies > fastest.max()):.0%}')
+    return 0
+
+
+def fit_field(inputs, targets, steps, omega0, hidden, seed):
+    """
+    Fit a FINER field (``inputs`` (M, D) -> unit directions (M, 3)) by full-batch Adam.
+
+    The path head's activation and initialisation (``foldpath_ros.model.path_head``: ``sin(w0
+    (|z| + 1) z)``, Siren bounds), three hidden layers of ``hidden``, no conditioning; returns
+    the fitted directions (M, 3).
+    """
+    import torch
+
+    from foldpath_ros.model.path_head import PathActivation, _sine_init
+
+    torch.manual_seed(seed)
+    x = torch.as_tensor(inputs, dtype=torch.float32)
+    y = torch.as_tensor(targets, dtype=torch.float32)
+    layers = [torch.nn.Linear(x.shape[1], hidden)]
+    layers += [torch.nn.Linear(hidden, hidden) for _ in range(2)]
+    for index, layer in enumerate(layers):
+        _sine_init(layer, layer.in_features, omega0, is_first=index == 0)
+    output = torch.nn.Linear(hidden, 3)
+    _sine_init(output, hidden, omega0, is_first=False)
+    act = PathActivation('finer', hidden, omega0)
+    modules = torch.nn.ModuleList(layers + [output])
+    optimizer = torch.optim.Adam(modules.parameters(), lr=1e-4)
+
+    def forward():
+        h = x
+        for layer in layers:
+            h = act(layer(h))
+        return torch.nn.functional.normalize(output(h), dim=-1)
+
+    for _ in range(steps):
+        optimizer.zero_grad()
+        loss = (1.0 - (forward() * y).sum(dim=-1)).mean()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        return forward().double().numpy()
+
+
+def run_fit(args):
+    """Print how well one field fits a corrugated stroke's directions along s and over x."""
+    from foldpath_ros.data import paintnet
+
+    names = paintnet.read_split(args.data, 'containers', 'test')[:args.max_samples]
+    shares = {'s': [], 'x': []}
+    for name in names:
+        sample = paintnet.read_sample(Path(args.data) / 'containers' / name)
+        strokes = corrugated_strokes(sample, args.min_spread)
+        if not strokes:
+            continue
+        stroke = max(strokes, key=len)[::args.stride]  # its longest corrugated stroke
+        step = np.linalg.norm(np.diff(stroke[:, :3], axis=0), axis=1)
+        along = np.concatenate([[0.0], np.cumsum(step)])
+        s = 2.0 * along / along[-1] - 1.0  # relative position, as the path head's s
+        centre = sample.mesh.vertices.mean(axis=0)
+        x = (stroke[:, :3] - centre) / args.scale
+        for key, inputs in (('s', s[:, None]), ('x', x)):
+            fitted = fit_field(inputs, stroke[:, 3:], args.steps, args.omega0, args.hidden,
+                               args.seed)
+            share = float(np.mean(within(fitted, stroke[:, 3:])))
+            shares[key].append(share)
+        print(f'{name}: {len(stroke)} poses over {along[-1]:.1f} m, {direction_cycles(stroke):g}'
+              f' direction cycles; within {THETA_DEG:g} degrees after {args.steps} steps: '
+              f'field of s {shares["s"][-1]:.2f}, field of x {shares["x"][-1]:.2f}')
+    if not shares['s']:
+        raise SystemExit('no corrugated stroke found')
+    print(f'mean over {len(shares["s"])} strokes: field of s {np.mean(shares["s"]):.2f}, '
+          f'field of x {np.mean(shares["x"]):.2f}')
     return 0
 
 
@@ -282,6 +361,18 @@ def main(argv=None):
     bandwidth.add_argument('--max-samples', type=int, default=50)
     bandwidth.add_argument('--min-spread', type=float, default=0.97)
     bandwidth.set_defaults(func=run_bandwidth)
+    fit = commands.add_parser('fit', help='a field of s against a field of x')
+    fit.add_argument('--data', required=True)
+    fit.add_argument('--max-samples', type=int, default=3)
+    fit.add_argument('--min-spread', type=float, default=0.97)
+    fit.add_argument('--stride', type=int, default=2, help='every k-th pose of the stroke')
+    fit.add_argument('--steps', type=int, default=1500)
+    fit.add_argument('--omega0', type=float, default=30.0)
+    fit.add_argument('--hidden', type=int, default=256)
+    fit.add_argument('--scale', type=float, default=1.0069,
+                     help='metres per network unit (the procedural scale)')
+    fit.add_argument('--seed', type=int, default=0)
+    fit.set_defaults(func=run_fit)
     reorient = commands.add_parser('reorient', help='AP with directions from the scan')
     reorient.add_argument('--pred', required=True)
     reorient.add_argument('--data', required=True)

@@ -1,6 +1,7 @@
 """Spray directions from the scanned surface (``foldpath_ros.execution.surface_directions``)."""
 from foldpath_ros.data.surface import sample_surface
-from foldpath_ros.execution.surface_directions import local_planes, turn_to_surface
+from foldpath_ros.execution.surface_directions import (local_planes, needs_surface,
+                                                       onto_surface, turn_to_surface)
 from foldpath_ros.execution.surface_snap import ScannedSurface
 from foldpath_ros.planner import PlannerSettings
 import numpy as np
@@ -92,6 +93,71 @@ def test_directions_follow_a_corrugated_sheet_where_a_flat_direction_cannot():
     assert np.mean(before < 10.0) < 0.5  # the wave swings by up to 23 degrees
     assert np.mean(after < 10.0) > 0.95
     assert np.median(after) < 0.25 * np.median(before)
+
+
+def test_an_edge_is_kept_by_the_planarity_test_even_at_the_widest_angle(box):
+    """On the top/side edge no turn is within 89 degrees' reach: the points are not planar."""
+    edge = _top_poses(np.full(40, 0.3), 10.0)
+    edge[:, 1] = np.linspace(-0.1, 0.1, 40)
+    np.testing.assert_array_equal(turn_to_surface(edge, box, 89.0), edge)
+
+
+def test_a_plane_is_fitted_to_the_points_found_only():
+    """Past a square's corner and edges a few of the 16 nearest are within 5 cm: only they fit."""
+    rng = np.random.default_rng(0)
+    points = np.c_[rng.uniform(0.0, 0.2, (400, 2)), np.zeros(400)]  # 20 cm square, z = 0
+    surface = ScannedSurface(points)
+    positions = np.array([[-0.02, -0.02, 0.0], [0.235, 0.1, 0.0], [0.1, 0.24, 0.0]])
+    normals, values, counts = local_planes(points, surface.tree, positions)
+    assert np.all((counts > 3) & (counts < 16)), counts
+    for position, normal, value in zip(positions, normals, values):
+        distance = np.linalg.norm(points - position, axis=1)
+        rows = np.argsort(distance)[:16]
+        rows = rows[distance[rows] <= 0.05]
+        centred = points[rows] - points[rows].mean(axis=0)
+        np.testing.assert_allclose(value, np.linalg.eigvalsh(centred.T @ centred / len(rows)),
+                                   atol=1e-12)
+        assert abs(normal[2]) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_too_few_points_or_points_on_a_line_keep_the_direction():
+    """Five coplanar points (fewer than MIN_POINTS), or twelve on a line: no plane, no turn."""
+    path = np.array([[0.0, 0.0, 0.0, 0.2, 0.0, -1.0]])
+    few = ScannedSurface(np.array([[0.01, 0, 0], [-0.01, 0, 0], [0, 0.01, 0], [0, -0.01, 0],
+                                   [0.01, 0.01, 0]], dtype=float))
+    np.testing.assert_array_equal(turn_to_surface(path, few, 30.0), path)
+    line = ScannedSurface(np.c_[np.zeros(12), np.linspace(-0.02, 0.02, 12), np.zeros(12)])
+    np.testing.assert_array_equal(turn_to_surface(path, line, 89.0), path)
+
+
+def test_the_normal_keeps_the_network_side(box):
+    """A direction pointing away from the face turns to +z, not to -z."""
+    away = _top_poses(np.linspace(-0.2, 0.2, 40), 0.0)
+    away[:, 3:] = [0.2, 0.0, 1.0]
+    turned = turn_to_surface(away, box, 30.0)
+    np.testing.assert_allclose(turned[:, 3:], np.tile([0.0, 0.0, 1.0], (40, 1)), atol=1e-9)
+
+
+@pytest.mark.parametrize('keyword,value', [('max_angle', 90.0), ('max_angle', -1.0),
+                                           ('neighbours', 5)])
+def test_turn_to_surface_refuses_bad_arguments(box, keyword, value):
+    """An angle outside [0, 90) degrees or fewer neighbours than MIN_POINTS is refused."""
+    arguments = {'max_angle': 30.0, keyword: value}
+    with pytest.raises(ValueError, match=keyword):
+        turn_to_surface(_top_poses(np.zeros(40), 0.0), box, **arguments)
+
+
+def test_onto_surface_snaps_then_turns(box):
+    """2 cm above the top along a tilted spray: snapped along that spray, then turned."""
+    tilt = np.radians(20.0)
+    path = _top_poses(np.linspace(-0.2, 0.2, 40), 20.0)
+    path[:, :3] -= 0.02 * path[:, 3:]  # 2 cm back along the spray: z = 0.3 + 0.02 cos(20)
+    moved = onto_surface(path, box, 0.03, 30.0)
+    np.testing.assert_allclose(moved[:, 2], 0.3, atol=1.5e-3)
+    # along the tilted spray, not the turned one: x moved by 2 cm x sin(20 degrees)
+    np.testing.assert_allclose(moved[:, 0] - path[:, 0], 0.02 * np.sin(tilt), atol=1.5e-3)
+    np.testing.assert_allclose(moved[:, 3:], np.tile([0.0, 0.0, -1.0], (40, 1)), atol=1e-9)
+    assert needs_surface(0.0, 30.0) and needs_surface(0.03, 0.0) and not needs_surface(0, 0)
 
 
 @pytest.mark.parametrize('value', [-1.0, 90.0, float('nan')])

@@ -117,18 +117,20 @@ def test_surface_directions_turn_tilted_sprays_back_to_the_faces(dataset, tmp_pa
         layout.write_prediction(tmp_path / 'tilted', 'cuboids', name, tilted,
                                 np.full(len(tilted), 0.9))
     summaries = {}
-    for angle in ('0', '30'):
-        out = tmp_path / f'tilted_{angle}'
+    for angle, snap in (('0', '0.03'), ('30', '0.03'), ('30', '0')):
+        out = tmp_path / f'tilted_{angle}_{snap}'
         assert main(['score', '--pred', str(tmp_path / 'tilted'), '--data', str(dataset),
                      '--out', str(out), '--no-progress', '--no-figures', '--no-coverage',
-                     '--surface-directions', angle]) == 0
-        summaries[angle] = read_report(out)
+                     '--surface-directions', angle, '--surface-snap', snap]) == 0
+        summaries[angle, snap] = read_report(out)
         settings = json.loads((out / 'report.json').read_text())['settings']
         assert settings['surface_directions_deg'] == float(angle)
-    assert summaries['0']['AP_DTW_50'] < 10.0
-    # the turns past the edges have no surface under them and keep their tilt
-    assert summaries['30']['AP_DTW_50'] == pytest.approx(100.0)
-    assert summaries['30']['AP_DTW'] > summaries['0']['AP_DTW'] + 40.0
+    assert summaries['0', '0.03']['AP_DTW_50'] < 10.0
+    # the turns past the edges have no surface under them and keep their tilt; the turn
+    # needs no snap (the expert's points are on the faces already)
+    for snap in ('0.03', '0'):
+        assert summaries['30', snap]['AP_DTW_50'] == pytest.approx(100.0)
+        assert summaries['30', snap]['AP_DTW'] > summaries['0', '0.03']['AP_DTW'] + 40.0
 
 
 def test_coverage_retimes_predictions_through_the_planner_low_pass(dataset, tmp_path):

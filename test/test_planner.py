@@ -373,8 +373,8 @@ def test_surface_directions_turn_only_the_spray_directions(planner, part):
     # the random weights' poses lie anywhere: a dense scan and the widest turn reach some
     points = sample_surface(part.mesh.vertices, part.mesh.faces, 20000,
                             np.random.default_rng(2))
-    settings = planner.settings.replace(max_paths=3, path_smoothing=0.0)
-    kept = planner.plan(points, settings)
+    settings = planner.settings.replace(max_paths=3, path_smoothing=0.0, surface_snap=0.0)
+    kept = planner.plan(points, settings)  # surface_directions alone turns, unsnapped
     turned = planner.plan(points, settings.replace(surface_directions=89.0))
     assert len(kept.paths) == len(turned.paths) > 0
     surface = ScannedSurface(points)

@@ -1,13 +1,16 @@
 """
 Spray directions from the scanned surface: each pose turned to its local plane's normal.
 
-The network's spray directions are a function of a path's relative position ``s``, and its
-path head cannot swing them as fast as a corrugated wall's normal swings along a long raster
+The network's spray directions are a function of a path's relative position ``s``, and a
+corrugated wall's normal swings along a long raster faster than its path head's units do
 (issue 12, twenty-ninth session: the procedural containers' corrugated strokes swing a median
-284 radians per unit ``s``, the shipped containers model's fastest first-layer unit 142;
-``scripts/corrugation_probe.py bandwidth``). The scan knows where the surface faces.
-:func:`turn_to_surface` gives a pose the normal of the plane fitted to its ``NEIGHBOURS``
-nearest cloud points within ``RADIUS``, signed to the network's side, where
+284 radians per unit ``s``, the shipped containers model's fastest first-layer unit 142,
+``scripts/corrugation_probe.py bandwidth``; a field of ``s`` with the head's activation and
+width fitted to one 76 m stroke alone gets 56 % of its directions within 10 degrees, a field
+of position 100 %, ``corrugation_probe.py fit``). The scan knows where the surface faces.
+:func:`turn_to_surface` gives a pose the normal of the plane fitted to the (at most)
+``NEIGHBOURS`` nearest cloud points within ``RADIUS`` of it, signed to the network's side,
+where
 
 * at least ``MIN_POINTS`` points lie within ``RADIUS`` (not past the part's edge);
 * they are planar: the smallest eigenvalue of their covariance is at most ``PLANARITY``
@@ -26,8 +29,11 @@ degrees can still pass the planarity test.
 """
 import numpy as np
 
-#: Cloud points a pose's plane is fitted to: at a 20,000-point scan of a 1.5-3 m container
-#: they lie within about 4 cm, on a 0.5 m box within about 1 cm.
+#: Most cloud points a pose's plane is fitted to. On a 20,000-point scan of a 0.6 m box the
+#: 16th lies about 1.7 cm away, of a 1-1.5 m cuboid 1.7-3.5 cm; of a 1.5-3 m container 5.5-7.3
+#: cm, past RADIUS, so there a median 6-12 points are fitted and 10-46 % of the corrugated
+#: walls' poses have fewer than MIN_POINTS and keep the network's direction (the measured
+#: numbers are with these constants; the patch does not follow the cloud's spacing).
 NEIGHBOURS = 16
 #: Farthest point of the fit (m): past it the cloud is not the surface under the pose.
 RADIUS = 0.05
@@ -72,11 +78,15 @@ def turn_to_surface(path, surface, max_angle, neighbours=NEIGHBOURS, radius=RADI
     Return ``path`` ``(T, 6)`` with spray directions turned to the surface (module docstring).
 
     ``surface`` is a :class:`~foldpath_ros.execution.surface_snap.ScannedSurface`;
-    ``max_angle`` (degrees) the widest turn, 0 for the path as it is. Positions are kept;
-    the turned directions are unit vectors.
+    ``max_angle`` (degrees, below 90) the widest turn, 0 for the path as it is. Positions are
+    kept; the turned directions are unit vectors.
     """
+    if not 0.0 <= max_angle < 90.0:
+        raise ValueError(f'max_angle must be in [0, 90) degrees, got {max_angle!r}')
+    if int(neighbours) < MIN_POINTS:
+        raise ValueError(f'neighbours must be at least {MIN_POINTS}, got {neighbours!r}')
     path = np.array(path, dtype=np.float64)
-    if max_angle <= 0 or len(path) == 0:
+    if max_angle == 0 or len(path) == 0:
         return path
     directions = _unit(path[:, 3:])
     normals, values, counts = local_planes(surface.points, surface.tree, path[:, :3],
@@ -88,3 +98,21 @@ def turn_to_surface(path, surface, max_angle, neighbours=NEIGHBOURS, radius=RADI
             & (cosine >= np.cos(np.radians(max_angle))))
     path[turn, 3:] = normals[turn]
     return path
+
+
+def needs_surface(max_offset, max_angle):
+    """Return whether :func:`onto_surface` changes anything (a snap or a turn is on)."""
+    return max_offset > 0 or max_angle > 0
+
+
+def onto_surface(path, surface, max_offset, max_angle):
+    """
+    Return ``path`` snapped onto ``surface``, then turned to it: as the planner and scoring do.
+
+    :func:`~foldpath_ros.execution.surface_snap.snap_to_surface` by at most ``max_offset`` m
+    (``surface_snap``), then :func:`turn_to_surface` within ``max_angle`` degrees
+    (``surface_directions``); each 0 is off.
+    """
+    from foldpath_ros.execution.surface_snap import snap_to_surface
+
+    return turn_to_surface(snap_to_surface(path, surface, max_offset), surface, max_angle)

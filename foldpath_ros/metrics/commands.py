@@ -204,7 +204,8 @@ def _score_and_report(args, pred_dir, method, extra_settings):
     from foldpath_ros.metrics.report import markdown_table, write_report
     from foldpath_ros.metrics.scoring import score_predictions, ScoreOptions
 
-    # the planner's path_smoothing and surface_snap unless given (ScoreOptions' defaults)
+    # the planner's path_smoothing, surface_snap, surface_directions etc. unless given
+    # (ScoreOptions' defaults)
     planner_like = {key: value for key, value in (
         ('path_smoothing', args.path_smoothing), ('surface_snap', args.surface_snap),
         ('surface_directions', args.surface_directions),

@@ -6,8 +6,11 @@ For each category of the data set, for the samples of a split (``test`` by defau
 - Surface snap (``surface_snap``, default the planner's 3 cm; 0: off): first, every
   prediction's deposition points move along their spray directions onto a scan of the part
   (20,000 points sampled on its mesh, seeded by the sample's index), as the planner moves
-  them onto the cloud it plans (:mod:`foldpath_ros.execution.surface_snap`). Everything
-  below scores the snapped predictions; 0 scores them as written (the paper's protocol).
+  them onto the cloud it plans (:mod:`foldpath_ros.execution.surface_snap`); then, with
+  ``surface_directions`` > 0 (off by default, as in the planner), their spray directions
+  turn to that scan's local planes (:mod:`foldpath_ros.execution.surface_directions`).
+  Everything below scores the predictions so moved; both 0 scores them as written (the
+  paper's protocol).
 
 - Normalisation: the category's per-dataset factor from its *training* split
   (:func:`foldpath_ros.data.paintnet.dataset_scale_factor`, PaintNet's convention: each
@@ -50,9 +53,8 @@ from foldpath_ros.execution.limits import NETWORK_POSITION_SMOOTHING
 from foldpath_ros.execution.path_filter import DEFAULT_SIGMA
 from foldpath_ros.execution.plan_retime import (DEFAULT_DUPLICATE_DISTANCE,
                                                 DEFAULT_DUPLICATE_OVERLAP)
-from foldpath_ros.execution.surface_directions import turn_to_surface
-from foldpath_ros.execution.surface_snap import (DEFAULT_MAX_OFFSET, ScannedSurface,
-                                                 snap_to_surface)
+from foldpath_ros.execution.surface_directions import needs_surface, onto_surface
+from foldpath_ros.execution.surface_snap import DEFAULT_MAX_OFFSET, ScannedSurface
 from foldpath_ros.metrics import ap_dtw
 from foldpath_ros.metrics import coverage as paint
 from foldpath_ros.metrics.pcd import pose_chamfer
@@ -246,16 +248,16 @@ def seeded_scan(mesh, index):
                                          np.random.default_rng(index)))
 
 
-def _snapped(prediction, mesh, index, max_offset, max_angle=0.0):
+def _on_surface(prediction, mesh, index, max_offset, max_angle=0.0):
     """
-    Return ``prediction`` with its paths snapped onto a seeded scan of ``mesh``.
+    Return ``prediction`` with its paths snapped onto a seeded scan of ``mesh``, then turned.
 
-    Then their spray directions turned to the scan's planes within ``max_angle`` degrees
-    (:func:`~foldpath_ros.execution.surface_directions.turn_to_surface`; 0: kept).
+    As the planner does (:func:`~foldpath_ros.execution.surface_directions.onto_surface`):
+    moved by at most ``max_offset`` m, directions turned to the scan's planes within
+    ``max_angle`` degrees (each 0: off).
     """
     surface = seeded_scan(mesh, index)
-    return SamplePrediction(paths=[turn_to_surface(snap_to_surface(path, surface, max_offset),
-                                                   surface, max_angle)
+    return SamplePrediction(paths=[onto_surface(path, surface, max_offset, max_angle)
                                    for path in prediction.paths],
                             confidences=prediction.confidences)
 
@@ -265,7 +267,8 @@ def _ap_input(pred_root, data_root, category, name, index, options, scale):
     Read one sample and its prediction and prepare them for AP as :func:`score_category` does.
 
     Returns ``(sample, prediction, normalization, predicted paths, GT paths)``: the prediction
-    snapped onto the part's seeded scan when ``options.surface_snap`` > 0, both path lists
+    snapped onto the part's seeded scan and turned to it when ``options.surface_snap`` or
+    ``options.surface_directions`` is above 0, both path lists
     normalised by ``scale`` about the mesh, the GT densified to ``options.gt_max_spacing``.
     """
     from foldpath_ros.data import paintnet
@@ -273,9 +276,9 @@ def _ap_input(pred_root, data_root, category, name, index, options, scale):
 
     sample = paintnet.read_sample(Path(data_root) / category / name)
     prediction = read_prediction(pred_root, category, name)
-    if (options.surface_snap > 0 or options.surface_directions > 0) and prediction.paths:
-        prediction = _snapped(prediction, sample.mesh, index, options.surface_snap,
-                              options.surface_directions)
+    if needs_surface(options.surface_snap, options.surface_directions) and prediction.paths:
+        prediction = _on_surface(prediction, sample.mesh, index, options.surface_snap,
+                                 options.surface_directions)
     norm = Normalization.for_mesh(sample.mesh.vertices, scale)
     spacing = options.gt_max_spacing / scale  # normalised units
     gt_norm = [ap_dtw.densify_path(norm.to_model(p), spacing) for p in sample.paths]

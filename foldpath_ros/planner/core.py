@@ -21,7 +21,9 @@ The planner core: a point cloud in metres in, ordered and retimed spray paths ou
    ``category_min_probability``).
 5. keep paths with confidence >= threshold, at most ``max_paths``, highest confidence first.
 6. map them back to metres in the cloud's frame, move each deposition point along its spray
-   direction onto the cloud's surface (``surface_snap`` m at most) and low-pass filter each
+   direction onto the cloud's surface (``surface_snap`` m at most), turn the spray directions
+   to the surface's local planes where ``surface_directions`` asks (off by default), and
+   low-pass filter each
    path along its arc length (``path_smoothing`` m; steps 5-6 in :mod:`.postprocess`): the
    network's millimetre zigzag would otherwise pin the speed.
 7. order them for execution, reversing paths where that is shorter, and retime each one

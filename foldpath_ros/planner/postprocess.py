@@ -8,16 +8,17 @@ turn about the vertical axis into the canonical yaw when the checkpoint was trai
 queries kept (confidence >= threshold, path head ran, at most ``max_paths``, most confident
 first), each path mapped back to metres in the cloud's frame with unit spray directions, its
 deposition points moved onto the scanned surface (``surface_snap``,
-:mod:`foldpath_ros.execution.surface_snap`) and low-pass filtered along its arc length
-(``path_smoothing``).
+:mod:`foldpath_ros.execution.surface_snap`), its spray directions turned to the surface where
+``surface_directions`` asks (:mod:`foldpath_ros.execution.surface_directions`, off by
+default) and low-pass filtered along its arc length (``path_smoothing``).
 """
 from dataclasses import dataclass
 
 from foldpath_ros.data.canonical import canonical_yaw, from_canonical, rotation_z
 from foldpath_ros.data.normalize import Normalization
 from foldpath_ros.execution import smooth_path
-from foldpath_ros.execution.surface_directions import turn_to_surface
-from foldpath_ros.execution.surface_snap import ScannedSurface, snap_to_surface
+from foldpath_ros.execution.surface_directions import needs_surface, onto_surface
+from foldpath_ros.execution.surface_snap import ScannedSurface
 from foldpath_ros.model.density import thin_path
 import numpy as np
 
@@ -89,16 +90,16 @@ def candidate_paths(poses, confidences, frame, settings, cloud=None):
     needs, :func:`~foldpath_ros.model.density.thin_path`), ``surface_snap``,
     ``surface_directions`` and ``path_smoothing``; ``frame`` the :class:`NetworkFrame` the network
     saw; ``cloud`` ``(M, 3)`` metres the scanned surface the deposition points are snapped to
-    (None: not snapped).
+    and the directions turned to (None: neither).
     """
     keep = select_queries(poses, confidences, settings.confidence_threshold,
                           settings.max_paths)
     # each path at the poses its length needs (model.density; all of them when spacing is 0)
     paths = [thin_path(frame.to_cloud(poses[query]), settings.num_waypoints,
                        settings.waypoint_spacing) for query in keep]
-    if cloud is not None and paths and (settings.surface_snap > 0
-                                        or settings.surface_directions > 0):
+    if cloud is not None and paths and needs_surface(settings.surface_snap,
+                                                     settings.surface_directions):
         surface = ScannedSurface(cloud)
-        paths = [turn_to_surface(snap_to_surface(path, surface, settings.surface_snap),
-                                 surface, settings.surface_directions) for path in paths]
+        paths = [onto_surface(path, surface, settings.surface_snap,
+                              settings.surface_directions) for path in paths]
     return keep, [smooth_path(path, settings.path_smoothing) for path in paths]
