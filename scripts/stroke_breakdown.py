@@ -28,7 +28,9 @@ and tolerances) and prints:
   length, per spray direction: each stroke's share of its part's stroke length, averaged over
   the parts (what coverage loses is area, and one long raster can be a quarter of a part);
 - the published false positives: how many paths the node would publish have no stroke at
-  F >= 0.5, and their median confidence (how much a lower threshold would buy of them).
+  F >= 0.5, and their median confidence (how much a lower threshold would buy of them);
+- the paths the node would publish grouped by their own spray direction: how many, their
+  mean confidence and their mean best F (which groups the confidence head ranks too high).
 
 No retiming or coverage: under a minute on 50 parts with ``--workers 2``.
 """
@@ -82,11 +84,14 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
     length groups named ``'0.5-1 m'``), ``'unpainted'`` (stroke counts by
     :data:`UNPAINTED`), ``'unpainted_length'`` (``{reason: {direction: share}}``, the strokes'
     mean share of their part's stroke length, 0-1, summing to 1), ``'published_false'``
-    (``{'paths', 'median_confidence'}``), ``'samples'``.
+    (``{'paths', 'median_confidence'}``), ``'published_by_direction'`` (``{group: {'paths',
+    'confidence', 'best_f'}}`` of the published paths by their own spray direction),
+    ``'samples'``.
     """
     from foldpath_ros.data import paintnet
     from foldpath_ros.data.sampling import arc_length
     from foldpath_ros.metrics import ap_dtw, scoring
+    from foldpath_ros.metrics.predictions import read_prediction
 
     options = scoring.ScoreOptions(max_samples=max_samples, workers=workers)
     fscores, confidences, duplicates = scoring.fscore_matrices(
@@ -98,9 +103,14 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
     unpainted = dict.fromkeys(UNPAINTED, 0)
     unpainted_length = {reason: {} for reason in UNPAINTED}
     false_confidences = []
+    by_prediction = {}  # spray group -> [(confidence, best F)] of the published paths
     for matrix, conf, dup, own, name in zip(fscores, confidences, duplicates, own_best, names):
         published = (conf >= options.confidence_threshold) & ~dup
         false_confidences.extend(conf[published & (own < GOOD_F)].tolist())
+        predicted = read_prediction(pred_root, category, name).paths
+        for index in np.flatnonzero(published):
+            by_prediction.setdefault(direction_group(predicted[index]), []).append(
+                (float(conf[index]), float(own[index])))
         # the strokes only: fscore_matrices has read the meshes it needed for the snap
         paths = paintnet.read_trajectory(Path(data_root) / category / name
                                          / paintnet.TRAJECTORY_FILE)
@@ -132,6 +142,11 @@ def breakdown(pred_root, data_root, category, split='test', max_samples=50, work
             'unpainted': unpainted,
             'unpainted_length': {reason: dict(sorted(shares.items()))
                                  for reason, shares in unpainted_length.items()},
+            'published_by_direction': {
+                group: {'paths': len(pairs),
+                        'confidence': float(np.mean([c for c, _ in pairs])),
+                        'best_f': float(np.mean([f for _, f in pairs]))}
+                for group, pairs in sorted(by_prediction.items())},
             'published_false': {'paths': len(false_confidences),
                                 'median_confidence': (float(np.median(false_confidences))
                                                       if false_confidences else None)}}
@@ -176,6 +191,10 @@ def main(argv=None):
             print(f"{reason}, % of a part's stroke length (mean over parts): "
                   + ', '.join(f'spray {group} {100 * share:.2f}'
                               for group, share in shares.items()))
+    print('\n| published paths | number | mean confidence | mean best F |\n|---|---|---|---|')
+    for group, values in result['published_by_direction'].items():
+        print(f"| spray {group} | {values['paths']} | {values['confidence']:.2f} | "
+              f"{values['best_f']:.2f} |")
     false = result['published_false']
     if false['paths']:
         print(f"published paths with no stroke at F >= 0.5: {false['paths']}, median "

@@ -64,6 +64,10 @@ def test_a_dropped_face_is_found_in_its_direction_group(script, dataset, tmp_pat
     assert '-z' not in shares['published']
     assert sum(shares['published'].values()) == pytest.approx(1.0 - np.mean(top_shares))
     assert result['published_false'] == {'paths': 0, 'median_confidence': None}
+    published = result['published_by_direction']
+    assert '-z' not in published and sum(v['paths'] for v in published.values()) == kept
+    assert all(v['confidence'] == pytest.approx(0.9) and v['best_f'] > 0.95
+               for v in published.values())
 
 
 def test_ranking_by_best_f_recovers_what_bad_confidences_lose(script, dataset, tmp_path):
@@ -81,6 +85,10 @@ def test_ranking_by_best_f_recovers_what_bad_confidences_lose(script, dataset, t
     assert result['unpainted']['published'] == result['all']['strokes']  # 0.5 is published
     # the wrong path is published (0.99) and paints no stroke: one per part
     assert result['published_false'] == {'paths': 2, 'median_confidence': pytest.approx(0.99)}
+    # the wrong copy of stroke 0 joins its group: mean confidence up, mean best F down
+    group = script.direction_group(paths[0])
+    values = result['published_by_direction'][group]
+    assert values['best_f'] < 0.9 and values['confidence'] > 0.5
 
 
 def test_a_good_path_under_a_poorer_copy_counts_as_dropped(script):
