@@ -108,6 +108,7 @@ def run_directions(args):
 
     from foldpath_ros.data import paintnet
     from foldpath_ros.data.surface import sample_surface
+    from foldpath_ros.execution.surface_directions import local_planes
 
     names = paintnet.read_split(args.data, 'containers', 'test')[:args.max_samples]
     facet, scans, total = 0, dict.fromkeys(args.scan_points, 0), 0
@@ -128,8 +129,8 @@ def run_directions(args):
         for count in args.scan_points:
             scan = sample_surface(sample.mesh.vertices, sample.mesh.faces, count,
                                   np.random.default_rng(index))
-            _, neighbours = cKDTree(scan).query(poses[:, :3], args.neighbours)
-            normals = np.stack([plane_normal(scan[row])[0] for row in neighbours])
+            normals, _, _ = local_planes(scan, cKDTree(scan), poses[:, :3], args.neighbours,
+                                         radius=np.inf)
             scans[count] += int(within(normals, poses[:, 3:]).sum())
     if not total:
         raise SystemExit('no corrugated stroke found')
@@ -282,6 +283,7 @@ def fit_field(inputs, targets, steps, omega0, hidden, seed):
 def run_fit(args):
     """Print how well one field fits a corrugated stroke's directions along s and over x."""
     from foldpath_ros.data import paintnet
+    from foldpath_ros.data.sampling import arc_length
 
     names = paintnet.read_split(args.data, 'containers', 'test')[:args.max_samples]
     shares = {'s': [], 'x': []}
@@ -291,8 +293,7 @@ def run_fit(args):
         if not strokes:
             continue
         stroke = max(strokes, key=len)[::args.stride]  # its longest corrugated stroke
-        step = np.linalg.norm(np.diff(stroke[:, :3], axis=0), axis=1)
-        along = np.concatenate([[0.0], np.cumsum(step)])
+        along = arc_length(stroke[:, :3])
         s = 2.0 * along / along[-1] - 1.0  # relative position, as the path head's s
         centre = sample.mesh.vertices.mean(axis=0)
         x = (stroke[:, :3] - centre) / args.scale

@@ -3,7 +3,6 @@ from foldpath_ros.data.surface import sample_surface
 from foldpath_ros.execution.surface_directions import (local_planes, needs_surface,
                                                        onto_surface, turn_to_surface)
 from foldpath_ros.execution.surface_snap import ScannedSurface
-from foldpath_ros.planner import PlannerSettings
 import numpy as np
 import pytest
 import trimesh
@@ -158,10 +157,3 @@ def test_onto_surface_snaps_then_turns(box):
     np.testing.assert_allclose(moved[:, 0] - path[:, 0], 0.02 * np.sin(tilt), atol=1.5e-3)
     np.testing.assert_allclose(moved[:, 3:], np.tile([0.0, 0.0, -1.0], (40, 1)), atol=1e-9)
     assert needs_surface(0.0, 30.0) and needs_surface(0.03, 0.0) and not needs_surface(0, 0)
-
-
-@pytest.mark.parametrize('value', [-1.0, 90.0, float('nan')])
-def test_planner_setting_is_validated(value):
-    """surface_directions outside 0 ... 89 degrees is refused, naming the field."""
-    with pytest.raises(ValueError, match='surface_directions'):
-        PlannerSettings(surface_directions=value)

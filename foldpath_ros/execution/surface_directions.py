@@ -27,6 +27,7 @@ spray speed turns faster than the retimer's ``max_angular_velocity`` (the expert
 corrugated strokes do on 30 % of their length), and next to an edge a plane tilted by 10-25
 degrees can still pass the planarity test.
 """
+from foldpath_ros.execution.surface_snap import snap_to_surface
 import numpy as np
 
 #: Most cloud points a pose's plane is fitted to. On a 20,000-point scan of a 0.6 m box the
@@ -91,8 +92,9 @@ def turn_to_surface(path, surface, max_angle, neighbours=NEIGHBOURS, radius=RADI
     directions = _unit(path[:, 3:])
     normals, values, counts = local_planes(surface.points, surface.tree, path[:, :3],
                                            neighbours, radius)
-    normals *= np.where(np.einsum('ij,ij->i', normals, directions) < 0, -1.0, 1.0)[:, None]
-    cosine = np.einsum('ij,ij->i', normals, directions)
+    along = np.einsum('ij,ij->i', normals, directions)
+    normals *= np.where(along < 0, -1.0, 1.0)[:, None]  # to the network's side
+    cosine = np.abs(along)
     spread = values[:, 1] > 1e-12  # not all on one line
     turn = ((counts >= MIN_POINTS) & spread & (values[:, 0] <= planarity * values[:, 1])
             & (cosine >= np.cos(np.radians(max_angle))))
@@ -113,6 +115,4 @@ def onto_surface(path, surface, max_offset, max_angle):
     (``surface_snap``), then :func:`turn_to_surface` within ``max_angle`` degrees
     (``surface_directions``); each 0 is off.
     """
-    from foldpath_ros.execution.surface_snap import snap_to_surface
-
     return turn_to_surface(snap_to_surface(path, surface, max_offset), surface, max_angle)

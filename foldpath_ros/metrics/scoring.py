@@ -248,7 +248,7 @@ def seeded_scan(mesh, index):
                                          np.random.default_rng(index)))
 
 
-def _on_surface(prediction, mesh, index, max_offset, max_angle=0.0):
+def _on_surface(prediction, mesh, index, max_offset, max_angle):
     """
     Return ``prediction`` with its paths snapped onto a seeded scan of ``mesh``, then turned.
 
